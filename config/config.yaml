@@ -14,8 +14,9 @@ wfs:
   wavelength_m: 0.7e-6         # Table 1: sensing wavelength 0.7 um
   rings: [8, 16, 24, 32]       # Fig. 1 shows 80 sub-apertures on rings; counts not given: our choice
   outer_collection_radius: 1.6 # outer ring collects light out to 1.6 pupil radii (YAO convention)
-  grid: 512                    # Fresnel grid [px]; int, or "auto" (per-defocus size from sampling);
-                               #   see tests/test_wfs.py for the convergence check that set it
+  grid: auto                   # Fresnel grid [px]: an int, or "auto" = per-defocus size, >= 512 px and
+                               #   n dx^2 >= 0.8 lambda z (1024 px at l = 0.1 m, 512 px from 0.2 m);
+                               #   set by the convergence check in tests/test_wfs.py (YAO uses 512)
   field_stop_arcsec: 4.0       # sky area per sub-aperture for the sky background (not in the paper)
 
 dm:

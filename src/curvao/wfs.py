@@ -1,0 +1,392 @@
+"""Curvature wavefront sensor: Fresnel propagation, sub-aperture integration, photon noise.
+
+Physics
+-------
+In an f/F beam of focal length ``f``, the intensity at a distance ``l`` before
+(after) focus is, up to a scale change ``l / f``, the intensity of the pupil
+field propagated by ``z = f (f - l) / l`` behind (in front of) the pupil. The
+sensor therefore propagates the pupil field ``P exp(i phi)`` by ``+z`` and
+``-z`` with the angular-spectrum (transfer-function) propagator
+
+    U_z = F^-1[ F[U_0] * H_z ],  H_z(f_x, f_y) = exp(-i pi lambda z (f_x^2 + f_y^2)),
+
+sharing the forward FFT between both planes (``H_-z = conj(H_z)``). The
+intensities are summed over the sub-apertures of the detector (mapped back to
+pupil coordinates) and the signal is ``(I_+ - I_-) / (I_+ + I_-)``.
+
+The transfer-function propagator is exact for the periodic continuation of the
+grid: light diffracted further than the guard band between the collection
+radius and the grid edge wraps around. The grid size is therefore chosen by a
+convergence test (see ``tests/test_wfs.py``); :func:`fresnel_grid_size` gives
+the size at which the chirp ``H`` is sampled without aliasing,
+``n dx^2 >= lambda z``.
+
+In the geometric-optics limit the transport-of-intensity equation gives,
+inside a uniformly illuminated region, ``signal = -(lambda z / 2 pi) lap(phi)``
+and, at the pupil edge, a term proportional to the outward radial slope.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.fft as sfft
+
+from .pupil import embed, make_subaperture_map
+
+FAST_SIZES = tuple(
+    sorted(
+        {
+            2**a * 3**b * 5**c
+            for a in range(1, 13)
+            for b in range(0, 4)
+            for c in range(0, 3)
+            if 2**a * 3**b * 5**c <= 8192
+        }
+    )
+)
+
+
+GUARD_FACTOR = 1.45
+"""Smallest automatic grid, in units of the collection-disc diameter (1.6 R -> 512 px)."""
+
+SAMPLING_MARGIN = 0.8
+"""Automatic grids satisfy ``n dx^2 >= SAMPLING_MARGIN * lambda z``.
+
+Measured for the paper's system (seeing 1.4", the worst case), relative change of
+the signal when the grid grows to 1536 px: l = 0.1 m (needs 1219 px unaliased):
+512 px 42 %, 768 px 1.3 %, 1024 px 0.02 %; l = 0.2 m (610 px): 512 px 0.5 %;
+l >= 0.4 m: 512 px < 0.01 %. A margin of 0.8 gives 1024 px at 0.1 m and 512 px
+from 0.2 m on.
+"""
+
+
+def fresnel_distance(focal_length_m: float, defocus_m: float) -> float:
+    """Pupil-space propagation distance [m] equivalent to a defocus ``l`` in the focal beam.
+
+    Parameters
+    ----------
+    focal_length_m : float
+        Focal length ``f`` of the beam [m] (``f = F D``).
+    defocus_m : float
+        Distance ``l`` of the detector plane from focus [m], ``0 < l < f``.
+
+    Returns
+    -------
+    float
+        ``z = f (f - l) / l`` [m].
+    """
+    if not 0.0 < defocus_m < focal_length_m:
+        raise ValueError(
+            f"defocus {defocus_m!r} m must lie in (0, focal length = {focal_length_m} m)"
+        )
+    return focal_length_m * (focal_length_m - defocus_m) / defocus_m
+
+
+def fresnel_grid_size(
+    dx_m: float, wavelength_m: float, z_m: float, minimum: int, margin: float = 1.0
+) -> int:
+    """Smallest FFT-friendly grid size with an unaliased transfer function.
+
+    The chirp ``H_z`` is sampled without aliasing when ``n dx^2 >= lambda z``.
+
+    Parameters
+    ----------
+    dx_m : float
+        Pupil pixel size [m].
+    wavelength_m : float
+        Sensing wavelength [m].
+    z_m : float
+        Propagation distance [m].
+    minimum : int
+        Lower bound on the grid size (it must hold the collection area) [pixels].
+    margin : float
+        Factor applied to the sampling requirement.
+
+    Returns
+    -------
+    int
+        Grid size [pixels], a product of small primes.
+    """
+    need = max(minimum, int(np.ceil(margin * wavelength_m * z_m / dx_m**2)))
+    for n in FAST_SIZES:
+        if n >= need:
+            return n
+    raise ValueError(f"a Fresnel grid of {need} pixels is needed; the largest allowed is 8192")
+
+
+def transfer_function(n: int, dx_m: float, wavelength_m: float, z_m: float) -> np.ndarray:
+    """Fresnel transfer function ``exp(-i pi lambda z |f|^2)`` in FFT order.
+
+    Returns
+    -------
+    ndarray of complex64, shape (n, n)
+    """
+    f = sfft.fftfreq(n, d=dx_m)
+    f2 = f[:, None] ** 2 + f[None, :] ** 2
+    return np.exp(-1j * np.pi * wavelength_m * z_m * f2).astype(np.complex64)
+
+
+@dataclass
+class CurvatureSensor:
+    """Precomputed curvature sensor for one defocus distance.
+
+    Build with :func:`make_curvature_sensor`. The phase is passed on the
+    pupil pixels only (``phase[..., j]`` belongs to flat pixel ``pupil_index[j]``
+    of the ``n x n`` Fresnel grid).
+
+    Attributes
+    ----------
+    n : int
+        Fresnel grid size [pixels].
+    transfer : ndarray, complex64 (n, n)
+        ``H_+z`` in FFT order.
+    pupil_index : ndarray of int64
+        Flat indices of the pupil pixels on the Fresnel grid.
+    collect_index : ndarray of int64
+        Flat indices of the pixels collected by some sub-aperture.
+    collect_label : ndarray of int64
+        Sub-aperture index of each collected pixel.
+    n_sub : int
+        Number of sub-apertures.
+    defocus_m, z_m, wavelength_m : float
+        Defocus in the f/F beam, pupil-space distance, sensing wavelength [m].
+    """
+
+    n: int
+    transfer: np.ndarray
+    pupil_index: np.ndarray
+    collect_index: np.ndarray
+    collect_label: np.ndarray
+    n_sub: int
+    defocus_m: float
+    z_m: float
+    wavelength_m: float
+
+    @property
+    def n_pupil(self) -> int:
+        """Number of pupil pixels (total intensity of an unaberrated field)."""
+        return int(self.pupil_index.size)
+
+    def intensities(self, phase: np.ndarray) -> np.ndarray:
+        """Intensity collected by every sub-aperture in both planes.
+
+        Parameters
+        ----------
+        phase : ndarray, shape (..., n_pupil)
+            Phase on the pupil pixels [rad at the sensing wavelength].
+
+        Returns
+        -------
+        ndarray of float64, shape (..., 2, n_sub)
+            Plane ``+z`` first. Units: pupil-pixel intensities, so the whole
+            field carries ``n_pupil`` (energy is conserved by the propagation).
+        """
+        phase = np.asarray(phase, dtype=np.float32)
+        batch = phase.shape[:-1]
+        flat = phase.reshape(-1, phase.shape[-1])
+        out = np.empty((flat.shape[0], 2, self.n_sub))
+        field = np.zeros((self.n * self.n,), dtype=np.complex64)
+        both = np.empty((2, self.n, self.n), dtype=np.complex64)
+        for b, ph in enumerate(flat):
+            field[self.pupil_index] = np.exp(1j * ph)
+            spec = sfft.fft2(field.reshape(self.n, self.n), workers=1)
+            np.multiply(spec, self.transfer, out=both[0])
+            np.multiply(spec, np.conj(self.transfer), out=both[1])
+            planes = sfft.ifft2(both, workers=1, overwrite_x=True).reshape(2, -1)
+            picked = planes[:, self.collect_index]
+            inten = picked.real**2 + picked.imag**2
+            for p in range(2):
+                out[b, p] = np.bincount(
+                    self.collect_label, weights=inten[p], minlength=self.n_sub
+                )
+        return out.reshape(*batch, 2, self.n_sub)
+
+    def signal(self, phase: np.ndarray) -> np.ndarray:
+        """Noise-free curvature signal ``(I+ - I-) / (I+ + I-)`` per sub-aperture.
+
+        Parameters
+        ----------
+        phase : ndarray, shape (..., n_pupil)
+            Phase on the pupil pixels [rad at the sensing wavelength].
+
+        Returns
+        -------
+        ndarray, shape (..., n_sub)
+        """
+        return normalised_difference(self.intensities(phase))
+
+
+def normalised_difference(planes: np.ndarray) -> np.ndarray:
+    """``(a - b) / (a + b)`` over the plane axis (-2); zero where both are zero."""
+    a = planes[..., 0, :]
+    b = planes[..., 1, :]
+    total = a + b
+    safe = np.where(total > 0, total, 1.0)
+    return np.where(total > 0, (a - b) / safe, 0.0)
+
+
+def make_curvature_sensor(
+    pupil: np.ndarray,
+    dx_m: float,
+    wavelength_m: float,
+    focal_length_m: float,
+    defocus_m: float,
+    rings,
+    r_inner_m: float,
+    r_outer_m: float,
+    outer_collection_radius: float,
+    grid: int | str = "auto",
+    min_grid: int | None = None,
+) -> CurvatureSensor:
+    """Build the curvature sensor for one defocus distance.
+
+    Parameters
+    ----------
+    pupil : ndarray of bool, shape (m, m)
+        Pupil mask on the phase grid (grid convention of :mod:`curvao.pupil`).
+    dx_m : float
+        Pupil pixel size [m].
+    wavelength_m : float
+        Sensing wavelength [m].
+    focal_length_m : float
+        Focal length of the beam in which ``defocus_m`` is measured [m].
+    defocus_m : float
+        Defocus distance ``l`` [m].
+    rings : sequence of int
+        Sub-apertures per ring, centre outwards.
+    r_inner_m, r_outer_m : float
+        Pupil radii (obstruction, outer edge) [m].
+    outer_collection_radius : float
+        The outer ring collects light out to this many pupil radii; the inner
+        ring collects down to the axis.
+    grid : int or "auto"
+        Fresnel grid size [pixels]; ``"auto"`` picks :func:`fresnel_grid_size`.
+    min_grid : int, optional
+        Smallest grid for ``"auto"``; default: :data:`GUARD_FACTOR` times the
+        collection diameter, rounded up to a fast size (512 px for the paper).
+
+    Returns
+    -------
+    CurvatureSensor
+    """
+    m = pupil.shape[-1]
+    z = fresnel_distance(focal_length_m, defocus_m)
+    r_collect = outer_collection_radius * r_outer_m
+    need = int(np.ceil(2 * r_collect / dx_m)) + 2
+    if grid == "auto":
+        floor = min_grid if min_grid is not None else int(np.ceil(GUARD_FACTOR * need))
+        n = fresnel_grid_size(dx_m, wavelength_m, z, max(floor, m), margin=SAMPLING_MARGIN)
+    else:
+        n = int(grid)
+        if n < max(need, m):
+            raise ValueError(
+                f"Fresnel grid {n} px cannot hold the collection disc ({need} px) "
+                f"and the pupil grid ({m} px)"
+            )
+    labels = make_subaperture_map(
+        n, dx_m, rings, r_inner_m, r_outer_m, r_inner_collect=0.0, r_outer_collect=r_collect
+    )
+    big_pupil = embed(pupil.astype(bool), n)
+    collect_index = np.flatnonzero(labels >= 0)
+    return CurvatureSensor(
+        n=n,
+        transfer=transfer_function(n, dx_m, wavelength_m, z),
+        pupil_index=np.flatnonzero(big_pupil),
+        collect_index=collect_index,
+        collect_label=labels.ravel()[collect_index].astype(np.int64),
+        n_sub=int(np.sum(rings)),
+        defocus_m=float(defocus_m),
+        z_m=float(z),
+        wavelength_m=float(wavelength_m),
+    )
+
+
+# ---------------------------------------------------------------------------
+# photon noise
+
+
+def photon_budget(
+    magnitude: float,
+    sky_magnitude: float,
+    zero_point: float,
+    zero_point_per: str,
+    throughput: float,
+    pupil_area_m2: float,
+    n_sub: int,
+    field_stop_arcsec: float,
+    rate_hz: float,
+) -> tuple[float, float]:
+    """Mean photon numbers per frame: star (whole pupil, both planes) and sky (per sub-aperture,
+    per plane).
+
+    Parameters
+    ----------
+    magnitude, sky_magnitude : float
+        Star magnitude and sky surface brightness [mag arcsec^-2].
+    zero_point : float
+        Photon flux of magnitude 0 [photons s^-1 per m^2 or per aperture].
+    zero_point_per : {"m2", "aperture"}
+        Whether ``zero_point`` is per square metre (paper, Table 1) or for the
+        whole telescope aperture (YAO's convention).
+    throughput : float
+        Atmosphere + instrument transmission.
+    pupil_area_m2 : float
+        Collecting area [m^2].
+    n_sub : int
+        Number of (equal-area) sub-apertures.
+    field_stop_arcsec : float
+        Diameter of the field stop through which each sub-aperture sees the sky [arcsec].
+    rate_hz : float
+        Frame rate [Hz].
+
+    Returns
+    -------
+    star : float
+        Star photons per frame, summed over both defocused planes.
+    sky : float
+        Sky photons per frame per sub-aperture in each plane.
+    """
+    if zero_point_per == "m2":
+        area = pupil_area_m2
+    elif zero_point_per == "aperture":
+        area = 1.0
+    else:
+        raise ValueError(f"zero_point_per must be 'm2' or 'aperture', got {zero_point_per!r}")
+    star = zero_point * 10 ** (-0.4 * magnitude) * throughput * area / rate_hz
+    solid_angle = np.pi * (field_stop_arcsec / 2) ** 2
+    sky_total = zero_point * 10 ** (-0.4 * sky_magnitude) * throughput * area * solid_angle
+    sky = sky_total / n_sub / rate_hz / 2.0
+    return float(star), float(sky)
+
+
+def noisy_signal(
+    planes: np.ndarray,
+    n_pupil: int,
+    star_photons: float,
+    sky_photons: float,
+    rng: np.random.Generator,
+) -> np.ndarray:
+    """Curvature signal from Poisson photon counts.
+
+    Parameters
+    ----------
+    planes : ndarray, shape (..., 2, n_sub)
+        Intensities from :meth:`CurvatureSensor.intensities` (the field carries
+        ``n_pupil`` in total per plane).
+    n_pupil : int
+        Number of pupil pixels (normalisation of ``planes``).
+    star_photons : float
+        Star photons per frame over both planes (half go to each plane).
+    sky_photons : float
+        Sky photons per frame, per sub-aperture and plane.
+    rng : numpy.random.Generator
+
+    Returns
+    -------
+    ndarray, shape (..., n_sub)
+    """
+    expected = planes * (0.5 * star_photons / n_pupil) + sky_photons
+    counts = rng.poisson(expected).astype(np.float64)
+    return normalised_difference(counts)
