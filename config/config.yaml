@@ -28,7 +28,7 @@ dm:
 source:
   magnitude: 5.0               # Table 1: target magnitude 5
   sky_magnitude: 20.0          # Table 1: sky magnitude 20 (per arcsec^2)
-  zero_point: 1.0e13           # Table 1: photons at magnitude 0
+  zero_point: 1.0e+13          # Table 1: photons at magnitude 0 ("+" needed: YAML reads 1.0e13 as text)
   zero_point_per: m2           # "m2": photons m^-2 s^-1 (Table 1); "aperture": per full pupil (YAO)
   throughput: 0.25             # Table 1: atmospheric + instrumental throughput
   photon_noise: true           # Poisson noise on both defocused images
@@ -47,6 +47,7 @@ loop:
   discard_iterations: 50       # Table 1: first 50 iterations disregarded
   iterations: 3000             # Sec. 3: 3 s at 1 kHz
   science_wavelength_m: 1.65e-6  # Table 1: imaging wavelength 1.65 um
+  gain: 0.5                    # integrator gain of a single loop, in (0, 2]; Sec. 3 scans g = 0.1 .. 1.0
 
 calibration:
   poke_rad: 0.1                # peak sensing-wavelength phase of a calibration push (push-pull)

@@ -1,0 +1,27 @@
+# curvao TEST system: a tiny, fast configuration for the rule-level tests.
+# It is NOT the paper's physics (coarse pupil, 12 sub-apertures, short loops); do not
+# read its numbers as results. Merged onto config/config.yaml:
+#   snakemake -j2 --configfile config/test.yaml
+
+telescope:
+  pupil_pixels: 48             # 16 cm pixels across 7.9 m
+
+dm:
+  influence_pixels: 52         # >= pupil_pixels
+
+wfs:
+  rings: [4, 8]                # 12 sub-apertures
+  grid: 128                    # Fresnel grid; >= 1.6 * 48 px for the outer ring
+
+atmosphere:
+  screen_pixels: [64, 256]     # rows >= influence_pixels
+
+loop:
+  iterations: 200
+  discard_iterations: 20
+
+imaging:
+  exposure_iterations: 20
+
+bank:
+  defocus_m: {start: 0.5, stop: 1.0, step: 0.5}  # two command matrices
