@@ -15,7 +15,7 @@ wfs:
   rings: [8, 16, 24, 32]       # Fig. 1 shows 80 sub-apertures on rings; counts not given: our choice
   outer_collection_radius: 1.6 # outer ring collects light out to 1.6 pupil radii (YAO convention)
   grid: auto                   # Fresnel grid [px]: an int, or "auto" = per-defocus size, >= 512 px and
-                               #   n dx^2 >= 0.8 lambda z (1024 px at l = 0.1 m, 512 px from 0.2 m);
+                               #   n dx^2 >= 0.94 lambda z (1152 px at l = 0.1 m, 576 at 0.2, 512 from 0.3);
                                #   set by the convergence check in tests/test_wfs.py (YAO uses 512)
   field_stop_arcsec: 4.0       # sky area per sub-aperture for the sky background (not in the paper)
 

@@ -32,6 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.fft as sfft
+import scipy.sparse as sp
 
 from .pupil import embed, make_subaperture_map
 
@@ -48,17 +49,17 @@ FAST_SIZES = tuple(
 )
 
 
-GUARD_FACTOR = 1.45
+GUARD_FACTOR = 1.44
 """Smallest automatic grid, in units of the collection-disc diameter (1.6 R -> 512 px)."""
 
-SAMPLING_MARGIN = 0.8
+SAMPLING_MARGIN = 0.94
 """Automatic grids satisfy ``n dx^2 >= SAMPLING_MARGIN * lambda z``.
 
-Measured for the paper's system (seeing 1.4", the worst case), relative change of
-the signal when the grid grows to 1536 px: l = 0.1 m (needs 1219 px unaliased):
-512 px 42 %, 768 px 1.3 %, 1024 px 0.02 %; l = 0.2 m (610 px): 512 px 0.5 %;
-l >= 0.4 m: 512 px < 0.01 %. A margin of 0.8 gives 1024 px at 0.1 m and 512 px
-from 0.2 m on.
+Measured for the paper's system (seeing 1.4", the worst case of the sweep, a
+subharmonic screen), relative change of the signal against a 1920 px grid:
+l = 0.1 m (unaliased from 1219 px): 512 px 42 %, 960 px 0.013 %, 1152 px 0.006 %;
+l = 0.2 m (610 px): 512 px 1.2 %, 576 px 0.017 %; l = 0.3 m: 512 px 0.02 %.
+The margin 0.94 gives 1152 px at 0.1 m, 576 px at 0.2 m and 512 px from 0.3 m on.
 """
 
 
@@ -148,6 +149,8 @@ class CurvatureSensor:
         Flat indices of the pixels collected by some sub-aperture.
     collect_label : ndarray of int64
         Sub-aperture index of each collected pixel.
+    collector : scipy.sparse.csr_matrix
+        Sub-aperture integration over the collection box (built on creation).
     n_sub : int
         Number of sub-apertures.
     defocus_m, z_m, wavelength_m : float
@@ -163,6 +166,29 @@ class CurvatureSensor:
     defocus_m: float
     z_m: float
     wavelength_m: float
+    box_offset: int = 0
+    box_size: int = 0
+    collector: sp.csr_matrix | None = None
+
+    def __post_init__(self) -> None:
+        # Sub-aperture integration as a sparse (n_sub, box^2) matrix acting on the
+        # intensity inside the smallest centred box holding every collected pixel.
+        rows, cols = np.unravel_index(self.collect_index, (self.n, self.n))
+        half = int(max(np.abs(rows - self.n // 2).max(), np.abs(cols - self.n // 2).max()))
+        self.box_size = 2 * half + 2
+        self.box_offset = self.n // 2 - self.box_size // 2
+        flat_box = (rows - self.box_offset) * self.box_size + (cols - self.box_offset)
+        self.collector = sp.csr_matrix(
+            (np.ones(flat_box.size, dtype=np.float32), (self.collect_label, flat_box)),
+            shape=(self.n_sub, self.box_size**2),
+        )
+        # reusable work arrays (allocating 6 MB per call costs ~3 ms in page faults)
+        self._workspace = (
+            np.zeros((self.n * self.n,), dtype=np.complex64),
+            np.empty(self.n_pupil, dtype=np.complex64),
+            np.empty((2, self.n, self.n), dtype=np.complex64),
+            np.conj(self.transfer),
+        )
 
     @property
     def n_pupil(self) -> int:
@@ -187,20 +213,22 @@ class CurvatureSensor:
         batch = phase.shape[:-1]
         flat = phase.reshape(-1, phase.shape[-1])
         out = np.empty((flat.shape[0], 2, self.n_sub))
-        field = np.zeros((self.n * self.n,), dtype=np.complex64)
-        both = np.empty((2, self.n, self.n), dtype=np.complex64)
-        for b, ph in enumerate(flat):
-            field[self.pupil_index] = np.exp(1j * ph)
-            spec = sfft.fft2(field.reshape(self.n, self.n), workers=1)
+        n, o, b = self.n, self.box_offset, self.box_size
+        field, pupil_values, both, conj_transfer = self._workspace
+        re_im = pupil_values.view(np.float32).reshape(-1, 2)
+        for k, ph in enumerate(flat):
+            # exp(i phi) via cos/sin into the real/imaginary parts: ~10x faster than np.exp
+            np.cos(ph, out=re_im[:, 0])
+            np.sin(ph, out=re_im[:, 1])
+            field[self.pupil_index] = pupil_values
+            spec = sfft.fft2(field.reshape(n, n), workers=1)
             np.multiply(spec, self.transfer, out=both[0])
-            np.multiply(spec, np.conj(self.transfer), out=both[1])
-            planes = sfft.ifft2(both, workers=1, overwrite_x=True).reshape(2, -1)
-            picked = planes[:, self.collect_index]
-            inten = picked.real**2 + picked.imag**2
-            for p in range(2):
-                out[b, p] = np.bincount(
-                    self.collect_label, weights=inten[p], minlength=self.n_sub
-                )
+            np.multiply(spec, conj_transfer, out=both[1])
+            planes = sfft.ifft2(both, workers=1, overwrite_x=True)
+            box = planes[:, o : o + b, o : o + b]
+            inten = (box.real**2 + box.imag**2).reshape(2, -1)
+            out[k, 0] = self.collector @ inten[0]
+            out[k, 1] = self.collector @ inten[1]
         return out.reshape(*batch, 2, self.n_sub)
 
     def signal(self, phase: np.ndarray) -> np.ndarray:

@@ -1,0 +1,181 @@
+"""Closed AO loop: turbulence -> mirror -> curvature sensor -> integrator.
+
+Each iteration ``t``:
+
+1. the turbulent phase ``phi_t`` (screen shifted by ``t`` frames of wind) and
+   the mirror phase ``2 k I V`` add up to the residual phase;
+2. the sensor measures the residual (photon noise optional);
+3. the integrator updates the voltages ``V <- V - g C s``; with a read-out delay
+   of ``d`` frames a measurement acts ``d`` frames later than without;
+4. the instantaneous on-axis Strehl at the imaging wavelength
+   ``|<exp(i phi lambda_S / lambda_I)>_P|^2`` is recorded. Its time average
+   after the discarded iterations is the on-axis intensity of the long-exposure
+   PSF relative to the diffraction-limited peak, i.e. the long-exposure Strehl,
+   without an FFT per iteration.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from .wfs import CurvatureSensor, noisy_signal
+
+
+@dataclass
+class LoopResult:
+    """Outcome of one closed loop.
+
+    Attributes
+    ----------
+    strehl : float
+        Long-exposure Strehl at the imaging wavelength (mean of
+        ``strehl_series`` after the discarded iterations).
+    strehl_series : ndarray, shape (iterations,)
+        Instantaneous on-axis Strehl at the imaging wavelength.
+    residual_rms : ndarray, shape (iterations,)
+        Piston-removed residual phase rms over the pupil [rad at the sensing wavelength].
+    turbulence_rms : ndarray, shape (iterations,)
+        Piston-removed uncorrected phase rms [rad at the sensing wavelength].
+    voltages : ndarray, shape (iterations, n_act) or None
+        Voltages applied during each iteration [V].
+    discard : int
+        Number of initial iterations excluded from ``strehl``.
+    """
+
+    strehl: float
+    strehl_series: np.ndarray
+    residual_rms: np.ndarray
+    turbulence_rms: np.ndarray
+    voltages: np.ndarray | None
+    discard: int
+
+
+@dataclass
+class PhotonNoise:
+    """Photon budget of the sensor (see :func:`curvao.wfs.photon_budget`).
+
+    Attributes
+    ----------
+    star_photons : float
+        Star photons per frame over both planes.
+    sky_photons : float
+        Sky photons per frame per sub-aperture and plane.
+    """
+
+    star_photons: float
+    sky_photons: float
+
+
+def strehl_on_axis(phase: np.ndarray, wavelength_ratio: float) -> float:
+    """Instantaneous on-axis Strehl ``|<exp(i r phi)>|^2`` over the pupil pixels.
+
+    Parameters
+    ----------
+    phase : ndarray, shape (n_pupil,)
+        Phase [rad at the sensing wavelength].
+    wavelength_ratio : float
+        ``lambda_S / lambda_I`` (phase scaling to the imaging wavelength).
+    """
+    p = phase * wavelength_ratio
+    return float(np.mean(np.cos(p)) ** 2 + np.mean(np.sin(p)) ** 2)
+
+
+def run_closed_loop(
+    sensor: CurvatureSensor,
+    cmat: np.ndarray,
+    phase_per_volt: np.ndarray,
+    turbulence: Callable[[int], np.ndarray],
+    gain: float,
+    iterations: int,
+    discard: int = 0,
+    delay_frames: int = 0,
+    wavelength_ratio: float = 1.0,
+    noise: PhotonNoise | None = None,
+    rng: np.random.Generator | None = None,
+    voltage_limit: float = np.inf,
+    keep_voltages: bool = True,
+    progress: Callable[[int, int], None] | None = None,
+) -> LoopResult:
+    """Run one closed loop with an integrator.
+
+    Parameters
+    ----------
+    sensor : CurvatureSensor
+        Sensor at the loop's defocus.
+    cmat : ndarray, shape (n_act, n_sub)
+        Command matrix [V].
+    phase_per_volt : ndarray, shape (n_act, n_pupil)
+        Mirror phase per volt on the pupil pixels [rad V^-1].
+    turbulence : callable
+        ``turbulence(t)`` returns the uncorrected phase on the pupil pixels at
+        iteration ``t`` [rad at the sensing wavelength].
+    gain : float
+        Integrator gain.
+    iterations : int
+        Number of loop iterations.
+    discard : int
+        Initial iterations excluded from the long-exposure Strehl.
+    delay_frames : int
+        Extra read-out latency [frames] (0 in the paper).
+    wavelength_ratio : float
+        ``lambda_S / lambda_I``.
+    noise : PhotonNoise or None
+        Photon budget; ``None`` gives a noise-free sensor.
+    rng : numpy.random.Generator, optional
+        Source of photon noise (required when ``noise`` is given).
+    voltage_limit : float
+        Commands are clipped to ``[-voltage_limit, voltage_limit]`` [V].
+    keep_voltages : bool
+        Keep the voltage history.
+    progress : callable, optional
+        Called as ``progress(t, iterations)`` after each iteration.
+
+    Returns
+    -------
+    LoopResult
+    """
+    if not 0 <= discard < iterations:
+        raise ValueError(f"discard ({discard}) must lie in [0, iterations={iterations})")
+    if noise is not None and rng is None:
+        raise ValueError("photon noise needs a random generator")
+    n_act = cmat.shape[0]
+    ppv = np.asarray(phase_per_volt, dtype=np.float32)
+    cm = np.asarray(cmat, dtype=np.float64)
+    volts = np.zeros(n_act)
+    pending: deque[np.ndarray] = deque(np.zeros(n_act) for _ in range(delay_frames))
+    strehl = np.empty(iterations)
+    res_rms = np.empty(iterations)
+    turb_rms = np.empty(iterations)
+    history = np.empty((iterations, n_act), dtype=np.float32) if keep_voltages else None
+    for t in range(iterations):
+        phi_turb = turbulence(t)
+        residual = phi_turb + (volts.astype(np.float32) @ ppv)
+        if history is not None:
+            history[t] = volts
+        turb_rms[t] = np.std(phi_turb)
+        res_rms[t] = np.std(residual)
+        strehl[t] = strehl_on_axis(residual, wavelength_ratio)
+        if noise is None:
+            s = sensor.signal(residual)
+        else:
+            planes = sensor.intensities(residual)
+            s = noisy_signal(planes, sensor.n_pupil, noise.star_photons, noise.sky_photons, rng)
+        update = -gain * (cm @ s)
+        if delay_frames:
+            pending.append(update)
+            update = pending.popleft()
+        volts = np.clip(volts + update, -voltage_limit, voltage_limit)
+        if progress is not None:
+            progress(t + 1, iterations)
+    return LoopResult(
+        strehl=float(np.mean(strehl[discard:])),
+        strehl_series=strehl,
+        residual_rms=res_rms,
+        turbulence_rms=turb_rms,
+        voltages=history,
+        discard=discard,
+    )

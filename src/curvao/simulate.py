@@ -1,0 +1,126 @@
+"""Glue between the configuration, the stored system and bank, and the closed loop."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+from . import dm, turbulence
+from .loop import LoopResult, PhotonNoise, run_closed_loop
+from .system import System
+from .units import seeing_to_r0
+from .wfs import CurvatureSensor, photon_budget
+
+
+def turbulence_sequence(
+    system: System, seeing_arcsec: float, start_px: float = 0.0
+) -> Callable[[int], np.ndarray]:
+    """Phase on the pupil pixels at iteration ``t`` for a seeing at 0.5 um [arcsec].
+
+    The normalised screen is scaled to ``r0`` at the sensing wavelength and
+    translated by the wind (``wind_speed / rate`` per frame, sub-pixel linear
+    interpolation); rows are centred on the screen.
+    """
+    cfg = system.cfg
+    r0 = float(seeing_to_r0(seeing_arcsec, system.sensing_wavelength))
+    scale = np.float32(turbulence.phase_scale(r0, system.dx))
+    step = turbulence.shift_per_frame(
+        float(cfg["atmosphere"]["wind_speed_m_s"]), float(cfg["loop"]["rate_hz"]), system.dx
+    )
+    size = system.pupil.shape[0]
+    pupil = system.pupil
+    screen = system.screen
+
+    def phase(t: int) -> np.ndarray:
+        window = turbulence.screen_window(screen, start_px + t * step, size)
+        ph = window[pupil].astype(np.float32) * scale
+        return ph - ph.mean()
+
+    return phase
+
+
+def photon_noise(system: System, magnitude: float | None = None) -> PhotonNoise | None:
+    """Photon budget from the configuration (``None`` if photon noise is off)."""
+    src = system.cfg["source"]
+    if not src["photon_noise"]:
+        return None
+    star, sky = photon_budget(
+        float(src["magnitude"] if magnitude is None else magnitude),
+        float(src["sky_magnitude"]),
+        float(src["zero_point"]),
+        str(src["zero_point_per"]),
+        float(src["throughput"]),
+        system.pupil_area,
+        system.n_act,
+        float(system.cfg["wfs"]["field_stop_arcsec"]),
+        float(system.cfg["loop"]["rate_hz"]),
+    )
+    return PhotonNoise(star, sky)
+
+
+def loop_seed(seed: int, seeing: float, defocus: float, gain: float) -> np.random.SeedSequence:
+    """Noise seed of one loop, derived from the master seed and the loop's parameters."""
+    key = [int(seed), round(seeing * 1000), round(defocus * 1000), round(gain * 1000)]
+    return np.random.SeedSequence(key)
+
+
+def run_loop(
+    system: System,
+    cmat: np.ndarray,
+    seeing_arcsec: float,
+    defocus_m: float,
+    gain: float,
+    iterations: int | None = None,
+    magnitude: float | None = None,
+    seed: int | None = None,
+    sensor: CurvatureSensor | None = None,
+    keep_voltages: bool = True,
+    progress: Callable[[int, int], None] | None = None,
+) -> LoopResult:
+    """One closed loop of the configured system.
+
+    Parameters
+    ----------
+    system : System
+    cmat : ndarray, shape (n_act, n_sub)
+        Command matrix at ``defocus_m`` [V].
+    seeing_arcsec : float
+        Seeing FWHM at 0.5 um [arcsec].
+    defocus_m : float
+        Defocus distance [m] (must match ``cmat``).
+    gain : float
+        Integrator gain.
+    iterations, magnitude, seed : optional
+        Override ``loop.iterations``, ``source.magnitude`` and ``seed``.
+    sensor : CurvatureSensor, optional
+        Prebuilt sensor at ``defocus_m``.
+    keep_voltages : bool
+        Keep the voltage history.
+    progress : callable, optional
+        ``progress(t, iterations)``.
+    """
+    cfg = system.cfg
+    n_it = int(cfg["loop"]["iterations"] if iterations is None else iterations)
+    discard = min(int(cfg["loop"]["discard_iterations"]), n_it - 1)
+    seed = int(cfg["seed"] if seed is None else seed)
+    sensor = system.sensor(defocus_m) if sensor is None else sensor
+    limit = dm.voltage_limit(
+        float(cfg["dm"]["min_curvature_radius_m"]), float(cfg["dm"]["laplacian_per_volt"])
+    )
+    return run_closed_loop(
+        sensor,
+        cmat,
+        system.phase_per_volt(),
+        turbulence_sequence(system, seeing_arcsec),
+        gain=gain,
+        iterations=n_it,
+        discard=discard,
+        delay_frames=int(cfg["loop"]["delay_frames"]),
+        wavelength_ratio=system.sensing_wavelength / system.science_wavelength,
+        noise=photon_noise(system, magnitude),
+        rng=np.random.default_rng(loop_seed(seed, seeing_arcsec, defocus_m, gain)),
+        voltage_limit=limit,
+        keep_voltages=keep_voltages,
+        progress=progress,
+    )

@@ -1,0 +1,247 @@
+"""The defocus-independent part of the AO system, built once: pupil, sub-apertures,
+bimorph influence functions and the normalised phase screen.
+
+:func:`make_system_dataset` turns a validated configuration into an
+:class:`xarray.Dataset` (stored as ``results/system.zarr``);
+:class:`System` is the in-memory view used by the calibration and the loop.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+import xarray as xr
+
+from . import dm, turbulence
+from .pupil import make_annular_pupil, make_subaperture_map
+from .wfs import CurvatureSensor, make_curvature_sensor
+
+
+def _geometry(cfg: dict) -> dict:
+    tel = cfg["telescope"]
+    diameter = float(tel["diameter_m"])
+    n_pupil = int(tel["pupil_pixels"])
+    return {
+        "diameter": diameter,
+        "dx": diameter / n_pupil,
+        "r_outer": diameter / 2,
+        "r_inner": float(tel["obstruction_m"]) / 2,
+        "focal_length": float(tel["focal_ratio"]) * diameter,
+        "n_if": int(cfg["dm"]["influence_pixels"]),
+        "rings": [int(k) for k in cfg["wfs"]["rings"]],
+    }
+
+
+def _attrs(units: str, long_name: str, **extra) -> dict:
+    return {"units": units, "long_name": long_name, **extra}
+
+
+def make_system_dataset(cfg: dict) -> xr.Dataset:
+    """Build the system dataset from a validated configuration.
+
+    Parameters
+    ----------
+    cfg : dict
+        Configuration (see ``config/config.yaml``).
+
+    Returns
+    -------
+    xarray.Dataset
+        ``pupil`` (y, x), ``subaperture_map`` (sa_y, sa_x), ``influence``
+        (actuator, y, x) [m V^-1], ``subaperture_area`` (actuator) [m^2] and
+        ``screen`` (screen_y, screen_x) [rad for r0 = 1 pixel].
+    """
+    g = _geometry(cfg)
+    dx, n_if = g["dx"], g["n_if"]
+    pupil = make_annular_pupil(n_if, dx, g["diameter"], 2 * g["r_inner"])
+    r_collect = float(cfg["wfs"]["outer_collection_radius"]) * g["r_outer"]
+    n_sa = 2 * int(np.ceil(r_collect / dx)) + 3
+    sa_map = make_subaperture_map(
+        n_sa, dx, g["rings"], g["r_inner"], g["r_outer"], 0.0, r_collect
+    )
+    rim = float(cfg["dm"]["outer_radius"]) * g["r_outer"]
+    influence = dm.make_influence_functions(
+        n_if,
+        dx,
+        g["rings"],
+        g["r_inner"],
+        g["r_outer"],
+        rim,
+        float(cfg["dm"]["laplacian_per_volt"]),
+        pupil_mask=pupil,
+    )
+    n_act = influence.shape[0]
+    # sub-aperture areas inside the pupil, on the pupil grid
+    sa_on_pupil_grid = make_subaperture_map(
+        n_if, dx, g["rings"], g["r_inner"], g["r_outer"], 0.0, r_collect
+    )
+    sa_in_pupil = sa_on_pupil_grid[pupil]
+    areas = np.bincount(sa_in_pupil, minlength=n_act).astype(float) * dx**2
+
+    atm = cfg["atmosphere"]
+    shape = (int(atm["screen_pixels"][0]), int(atm["screen_pixels"][1]))
+    if atm.get("screen_file"):
+        screen = turbulence.load_screen(atm["screen_file"], shape)
+        screen_source = f"file {atm['screen_file']}"
+    else:
+        rng = np.random.default_rng([int(cfg["seed"]), 0])
+        l0 = atm.get("outer_scale_m")
+        screen = turbulence.make_phase_screen(
+            shape,
+            rng,
+            subharmonics=int(atm["subharmonics"]),
+            outer_scale_px=None if l0 is None else float(l0) / dx,
+        )
+        screen_source = "generated (FFT + subharmonics)"
+
+    c_if = (np.arange(n_if) - n_if // 2) * dx
+    c_sa = (np.arange(n_sa) - n_sa // 2) * dx
+    ds = xr.Dataset(
+        {
+            "pupil": (("y", "x"), pupil, _attrs("1", "pupil transmission (annular)")),
+            "subaperture_map": (
+                ("sa_y", "sa_x"),
+                sa_map.astype(np.int32),
+                _attrs(
+                    "1",
+                    "index of the sub-aperture collecting each point (pupil coordinates); -1: none",
+                ),
+            ),
+            "influence": (
+                ("actuator", "y", "x"),
+                influence.astype(np.float32),
+                _attrs("m V-1", "bimorph mirror surface height per volt (zero outside the pupil)"),
+            ),
+            "subaperture_area": (
+                ("actuator",),
+                areas,
+                _attrs("m2", "area of each sub-aperture inside the pupil"),
+            ),
+            "screen": (
+                ("screen_y", "screen_x"),
+                screen.astype(np.float32),
+                _attrs("rad", "Kolmogorov phase screen normalised to r0 = 1 pixel", source=screen_source),
+            ),
+        },
+        coords={
+            "y": ("y", c_if, _attrs("m", "pupil-plane y")),
+            "x": ("x", c_if, _attrs("m", "pupil-plane x")),
+            "sa_y": ("sa_y", c_sa, _attrs("m", "pupil-plane y of the sub-aperture map")),
+            "sa_x": ("sa_x", c_sa, _attrs("m", "pupil-plane x of the sub-aperture map")),
+            "actuator": (
+                "actuator",
+                np.arange(n_act),
+                _attrs("1", "actuator (electrode) = sub-aperture index, centre outwards"),
+            ),
+            "screen_y": (
+                "screen_y",
+                np.arange(shape[0]) * dx,
+                _attrs("m", "phase-screen y (across the wind)"),
+            ),
+            "screen_x": (
+                "screen_x",
+                np.arange(shape[1]) * dx,
+                _attrs("m", "phase-screen x (along the wind)"),
+            ),
+        },
+        attrs={
+            "title": "curvao system: pupil, sub-apertures, bimorph influence functions, screen",
+            "pixel_size_m": dx,
+            "diameter_m": g["diameter"],
+            "obstruction_m": 2 * g["r_inner"],
+            "focal_length_m": g["focal_length"],
+            "rings": g["rings"],
+        },
+    )
+    return ds
+
+
+@dataclass
+class System:
+    """In-memory view of the system used by the calibration and the loop.
+
+    Attributes
+    ----------
+    cfg : dict
+        Validated configuration.
+    pupil : ndarray of bool, shape (n_if, n_if)
+    influence_pupil : ndarray of float32, shape (n_act, n_pupil)
+        Influence functions on the pupil pixels [m V^-1].
+    screen : ndarray of float32, shape (rows, cols)
+        Normalised phase screen [rad for r0 = 1 pixel].
+    """
+
+    cfg: dict
+    pupil: np.ndarray
+    influence_pupil: np.ndarray
+    screen: np.ndarray
+
+    @classmethod
+    def from_dataset(cls, ds: xr.Dataset, cfg: dict) -> System:
+        """Build from a system dataset (see :func:`make_system_dataset`)."""
+        pupil = np.asarray(ds["pupil"].values, dtype=bool)
+        infl = np.asarray(ds["influence"].values, dtype=np.float32)
+        return cls(
+            cfg=cfg,
+            pupil=pupil,
+            influence_pupil=np.ascontiguousarray(infl[:, pupil]),
+            screen=np.asarray(ds["screen"].values, dtype=np.float32),
+        )
+
+    @cached_property
+    def geometry(self) -> dict:
+        """Derived geometry: pixel size, radii, focal length [m], rings."""
+        return _geometry(self.cfg)
+
+    @property
+    def dx(self) -> float:
+        """Pupil pixel size [m]."""
+        return self.geometry["dx"]
+
+    @property
+    def n_act(self) -> int:
+        """Number of actuators."""
+        return int(self.influence_pupil.shape[0])
+
+    @property
+    def sensing_wavelength(self) -> float:
+        """Sensing wavelength [m]."""
+        return float(self.cfg["wfs"]["wavelength_m"])
+
+    @property
+    def science_wavelength(self) -> float:
+        """Imaging (Strehl) wavelength [m]."""
+        return float(self.cfg["loop"]["science_wavelength_m"])
+
+    @property
+    def pupil_area(self) -> float:
+        """Area of the annular pupil [m^2] (analytic, not pixel count)."""
+        g = self.geometry
+        return float(np.pi * (g["r_outer"] ** 2 - g["r_inner"] ** 2))
+
+    def phase_per_volt(self) -> np.ndarray:
+        """Sensing-wavelength phase per volt on the pupil pixels, ``2 k I`` [rad V^-1].
+
+        The factor 2 is the reflection on the mirror (paper: phi = 2 I V).
+        """
+        k = 2 * np.pi / self.sensing_wavelength
+        return (2 * k) * self.influence_pupil
+
+    def sensor(self, defocus_m: float) -> CurvatureSensor:
+        """The curvature sensor for one defocus distance [m]."""
+        g = self.geometry
+        w = self.cfg["wfs"]
+        return make_curvature_sensor(
+            self.pupil,
+            g["dx"],
+            float(w["wavelength_m"]),
+            g["focal_length"],
+            float(defocus_m),
+            g["rings"],
+            g["r_inner"],
+            g["r_outer"],
+            float(w["outer_collection_radius"]),
+            grid=w["grid"],
+        )
