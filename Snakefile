@@ -1,0 +1,45 @@
+# curvao: curvature-wavefront-sensor AO pipeline (Kellerer, Chun & Ftaclas reproduction).
+#
+#   snakemake -j2                                   full reproduction, config/config.yaml
+#   snakemake -j2 --configfile config/quick.yaml    same physics on a reduced grid
+#   snakemake -j2 results/bank.zarr                 system and command-matrix bank only
+#
+# Extra --configfile files are merged onto config/config.yaml; the merged configuration is
+# validated before any job runs. Outputs go under the working directory (results/, logs/).
+
+from pathlib import Path
+
+from snakemake.exceptions import WorkflowError
+
+from curvao.config import (
+    ConfigError,
+    config_hash,
+    defocus_label,
+    defocus_values,
+    validate_config,
+)
+
+
+configfile: str(Path(workflow.basedir) / "config" / "config.yaml")
+
+
+# Stop before the DAG is built (no job runs) if the merged configuration is invalid.
+try:
+    validate_config(config)
+except ConfigError as err:
+    raise WorkflowError(f"invalid curvao configuration: {err}") from None
+
+# Changing the configuration changes this hash, which every rule takes as a parameter,
+# so Snakemake reruns the stages whose stored products came from another configuration.
+CONFIG_HASH = config_hash(config)
+DEFOCUS_LABELS = [defocus_label(value) for value in defocus_values(config)]
+
+
+include: "workflow/rules/system.smk"
+include: "workflow/rules/bank.smk"
+
+
+rule all:
+    input:
+        "results/bank.zarr",
+    default_target: True

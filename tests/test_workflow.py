@@ -1,0 +1,116 @@
+"""Rule-level test of the pipeline: run Snakemake on config/test.yaml in a scratch directory.
+
+This is the guard of the system and bank stages: it runs in the default test run (no marker
+deselects it). It checks the data products a user opens with ``xarray.open_zarr``: variables,
+dimensions, physical coordinates, ``units``/``long_name`` attributes and provenance; that an
+invalid configuration stops Snakemake before any job; and that a second run has nothing to do.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import xarray as xr
+
+from curvao.config import config_hash, defocus_label, defocus_values, load_config
+
+REPO = Path(__file__).resolve().parents[1]
+TEST_CONFIG = REPO / "config" / "test.yaml"
+PROVENANCE = ("curvao_version", "config_hash", "seed", "created_utc")
+
+
+def _snakemake(
+    workdir: Path, *configfiles: Path, timeout: float = 600
+) -> subprocess.CompletedProcess:
+    cmd = [
+        sys.executable, "-m", "snakemake", "-j2",
+        "--snakefile", str(REPO / "Snakefile"),
+        "--directory", str(workdir),
+        "--configfile", *(str(p) for p in configfiles),
+    ]  # fmt: skip
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, check=False)
+
+
+def _report(proc: subprocess.CompletedProcess) -> str:
+    return f"exit {proc.returncode}\n--- stdout\n{proc.stdout}\n--- stderr\n{proc.stderr}"
+
+
+@pytest.fixture(scope="module")
+def cfg() -> dict:
+    return load_config(REPO / "config" / "config.yaml", TEST_CONFIG)
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory) -> Path:
+    workdir = tmp_path_factory.mktemp("pipeline")
+    proc = _snakemake(workdir, TEST_CONFIG)
+    assert proc.returncode == 0, _report(proc)
+    return workdir
+
+
+def _check_conventions(ds: xr.Dataset, cfg: dict) -> None:
+    for name, coord in ds.coords.items():
+        assert "units" in coord.attrs, f"coordinate {name!r} has no 'units'"
+    for name, var in ds.data_vars.items():
+        assert "units" in var.attrs, f"variable {name!r} has no 'units'"
+        assert "long_name" in var.attrs, f"variable {name!r} has no 'long_name'"
+    for key in PROVENANCE:
+        assert key in ds.attrs, f"provenance attribute {key!r} missing"
+    # The stores record the configuration given on the command line (config.yaml + test.yaml).
+    assert ds.attrs["config_hash"] == config_hash(cfg)
+    assert ds.attrs["seed"] == cfg["seed"]
+
+
+def test_system_store(run_dir, cfg):
+    ds = xr.open_zarr(run_dir / "results" / "system.zarr", consolidated=True)
+    assert {"pupil", "subaperture_map"} <= set(ds.data_vars)
+    assert any(set(v.dims) == {"actuator", "y", "x"} for v in ds.data_vars.values()), (
+        "no influence-function variable with dims (actuator, y, x)"
+    )
+    for dim in ("y", "x"):
+        assert ds[dim].attrs["units"] == "m"
+    _check_conventions(ds, cfg)
+
+
+def test_bank_store(run_dir, cfg):
+    ds = xr.open_zarr(run_dir / "results" / "bank.zarr", consolidated=True)
+    assert set(ds["interaction_matrix"].dims) == {"defocus", "signal", "actuator"}
+    assert set(ds["command_matrix"].dims) == {"defocus", "actuator", "signal"}
+    assert set(ds["singular_values"].dims) == {"defocus", "mode"}
+    assert ds["defocus"].attrs["units"] == "m"
+    np.testing.assert_allclose(ds["defocus"].values, defocus_values(cfg), rtol=0, atol=1e-12)
+    system = xr.open_zarr(run_dir / "results" / "system.zarr", consolidated=True)
+    assert ds.sizes["actuator"] == system.sizes["actuator"]
+    _check_conventions(ds, cfg)
+
+
+def test_bank_entries_and_logs(run_dir, cfg):
+    for value in defocus_values(cfg):
+        label = defocus_label(value)
+        entry = run_dir / "results" / "bank" / f"defocus_{label}.zarr"
+        ds = xr.open_zarr(entry, consolidated=True)
+        assert "defocus" not in ds.dims
+        assert (run_dir / "logs" / "bank" / f"defocus_{label}.log").is_file()
+    assert (run_dir / "logs" / "system.log").is_file()
+    assert (run_dir / "logs" / "bank.log").is_file()
+
+
+def test_rerun_has_nothing_to_do(run_dir):
+    proc = _snakemake(run_dir, TEST_CONFIG, timeout=120)
+    assert proc.returncode == 0, _report(proc)
+    assert "Nothing to be done" in proc.stdout + proc.stderr, _report(proc)
+
+
+def test_invalid_config_fails_before_any_job(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("loop:\n  not_a_real_key: 3\n")
+    proc = _snakemake(tmp_path, TEST_CONFIG, bad, timeout=120)
+    output = proc.stdout + proc.stderr
+    assert proc.returncode != 0, _report(proc)
+    assert "loop.not_a_real_key" in output, _report(proc)
+    assert not (tmp_path / "results").exists()
+    assert "Building DAG" not in output

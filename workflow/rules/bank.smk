@@ -1,0 +1,33 @@
+# Stage 2: the command-matrix bank, one interaction/command matrix per defocus distance.
+
+
+wildcard_constraints:
+    defocus=r"\d+\.\d+",
+
+
+rule bank_entry:
+    input:
+        system="results/system.zarr",
+    output:
+        directory("results/bank/defocus_{defocus}.zarr"),
+    params:
+        config_hash=CONFIG_HASH,
+    log:
+        "logs/bank/defocus_{defocus}.log",
+    threads: 1
+    script:
+        "../scripts/build_bank_entry.py"
+
+
+rule bank:
+    input:
+        expand("results/bank/defocus_{defocus}.zarr", defocus=DEFOCUS_LABELS),
+    output:
+        directory("results/bank.zarr"),
+    params:
+        config_hash=CONFIG_HASH,
+    log:
+        "logs/bank.log",
+    threads: 1
+    script:
+        "../scripts/gather_bank.py"

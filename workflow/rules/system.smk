@@ -1,0 +1,13 @@
+# Stage 1: the optical system (pupil, sub-apertures, bimorph influence functions, phase screen).
+
+
+rule system:
+    output:
+        directory("results/system.zarr"),
+    params:
+        config_hash=CONFIG_HASH,
+    log:
+        "logs/system.log",
+    threads: 1
+    script:
+        "../scripts/build_system.py"
