@@ -1,0 +1,59 @@
+"""Interaction and command matrices."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from paper_system import paper_config, paper_system
+
+from curvao.bank import make_bank_entry
+from curvao.calibration import command_matrix, interaction_matrix
+from curvao.config import defocus_values
+
+
+def test_filtered_pseudo_inverse_drops_small_singular_values():
+    rng = np.random.default_rng(0)
+    u, _ = np.linalg.qr(rng.normal(size=(12, 12)))
+    v, _ = np.linalg.qr(rng.normal(size=(8, 8)))
+    sv = np.array([10, 5, 3, 1, 0.5, 0.1, 1e-5, 1e-7])
+    imat = u[:, :8] @ np.diag(sv) @ v.T
+    cmat, got, kept = command_matrix(imat, 1e-3)
+    np.testing.assert_allclose(got, sv, rtol=1e-6, atol=1e-12)
+    assert kept == 6
+    # on the kept modes the command matrix inverts; the filtered ones map to zero
+    np.testing.assert_allclose(cmat @ imat @ v[:, :6], v[:, :6], atol=1e-10)
+    np.testing.assert_allclose(cmat @ imat @ v[:, 6:], 0, atol=1e-8)
+
+
+def test_push_pull_recovers_a_linear_sensor():
+    rng = np.random.default_rng(1)
+    true = rng.normal(size=(10, 30))  # signal = true @ phase (linear "sensor")
+    ppv = rng.normal(size=(4, 30))
+    imat, volts = interaction_matrix(lambda ph: ph @ true.T, ppv, 0.1)
+    np.testing.assert_allclose(imat, true @ ppv.T, rtol=1e-10)
+    np.testing.assert_allclose(np.abs(ppv * volts[:, None]).max(axis=1), 0.1)
+
+
+def test_uncalibratable_actuator_is_refused():
+    with pytest.raises(ValueError, match="no effect"):
+        interaction_matrix(lambda ph: ph, np.zeros((2, 5)), 0.1)
+
+
+@pytest.mark.parametrize("defocus", [0.1, 0.6, 1.8, 3.0])
+def test_command_matrix_inverts_at_bank_defocus(defocus):
+    """The paper's system is calibratable across the bank: CM IM = projector on kept modes."""
+    cfg = paper_config()
+    assert np.any(np.isclose(defocus_values(cfg), defocus))
+    entry = make_bank_entry(paper_system(), cfg, defocus)
+    imat = entry["interaction_matrix"].values
+    cmat = entry["command_matrix"].values
+    kept = int(entry["modes_kept"])
+    assert imat.shape == (80, 80) and np.all(np.isfinite(cmat))
+    # one mode (mostly piston inside the pupil, relative singular value 6e-5..7e-4)
+    # is filtered at every l; at l = 0.1 m diffraction also suppresses the highest
+    # azimuthal pair of the outer ring (3.4e-4), measured: 78 kept at 0.1 m, 79 above
+    assert kept >= 77
+    proj = cmat @ imat
+    # the product is the projector on the kept modes: idempotent, trace = kept
+    assert np.trace(proj) == pytest.approx(kept, abs=1e-6)
+    np.testing.assert_allclose(proj @ proj, proj, atol=1e-8)
