@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from paper_system import paper_config, paper_system
 
 from curvao.bank import make_bank_entry
 from curvao.calibration import command_matrix, interaction_matrix
 from curvao.config import defocus_values
+from paper_system import paper_config, paper_system
 
 
 def test_filtered_pseudo_inverse_drops_small_singular_values():

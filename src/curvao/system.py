@@ -122,7 +122,11 @@ def make_system_dataset(cfg: dict) -> xr.Dataset:
             "screen": (
                 ("screen_y", "screen_x"),
                 screen.astype(np.float32),
-                _attrs("rad", "Kolmogorov phase screen normalised to r0 = 1 pixel", source=screen_source),
+                _attrs(
+                    "rad",
+                    "Kolmogorov phase screen normalised to r0 = 1 pixel",
+                    source=screen_source,
+                ),
             ),
         },
         coords={
