@@ -1,0 +1,99 @@
+"""Closed loop: integrator dynamics, Strehl estimator, and the paper's loop at 0.2"."""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from curvao.bank import make_bank_entry
+from curvao.imaging import psf
+from curvao.loop import run_closed_loop, strehl_on_axis
+from curvao.simulate import run_loop
+from paper_system import paper_config, paper_system
+
+
+class LinearSensor(SimpleNamespace):
+    """A noise-free linear 'sensor' s = M phi (duck-types CurvatureSensor.signal)."""
+
+    def signal(self, phase):
+        return self.matrix @ phase
+
+
+def toy_loop(gain, delay, iterations=40):
+    rng = np.random.default_rng(5)
+    n_pix, n_act = 50, 6
+    ppv = rng.normal(size=(n_act, n_pix))
+    sensor = LinearSensor(matrix=ppv.copy(), n_pupil=n_pix)  # signal = ppv @ phase
+    imat = ppv @ ppv.T
+    cmat = np.linalg.inv(imat)
+    v_true = rng.normal(size=n_act)
+    phi0 = -(v_true @ ppv)  # a static aberration the mirror can cancel exactly
+    res = run_closed_loop(
+        sensor, cmat, ppv, lambda t: phi0, gain=gain, iterations=iterations,
+        delay_frames=delay,
+    )
+    return res, phi0
+
+
+@pytest.mark.parametrize("gain", [0.3, 0.5, 1.0])
+def test_integrator_decays_geometrically_without_delay(gain):
+    """e_t = (1 - g)^t e_0 for a correctable static aberration and zero latency."""
+    res, phi0 = toy_loop(gain, 0)
+    t = np.arange(res.residual_rms.size)
+    expected = np.std(phi0) * (1 - gain) ** t
+    np.testing.assert_allclose(res.residual_rms[:15], expected[:15], rtol=1e-4, atol=1e-6)
+
+
+def test_one_frame_delay_follows_the_delayed_recursion():
+    """With d = 1: e_{t+1} = e_t - g e_{t-1} (mode by mode)."""
+    gain = 0.5
+    res, phi0 = toy_loop(gain, 1)
+    e = [1.0, 1.0]
+    for _ in range(res.residual_rms.size - 2):
+        e.append(e[-1] - gain * e[-2])
+    expected = np.std(phi0) * np.abs(np.array(e))
+    np.testing.assert_allclose(res.residual_rms, expected, rtol=1e-3, atol=1e-6)
+
+
+def test_voltages_are_clipped():
+    rng = np.random.default_rng(2)
+    ppv = rng.normal(size=(3, 20))
+    sensor = LinearSensor(matrix=ppv.copy(), n_pupil=20)
+    big = -(np.array([1e3, -1e3, 5.0]) @ ppv)
+    res = run_closed_loop(
+        sensor, np.linalg.inv(ppv @ ppv.T), ppv, lambda t: big, gain=1.0, iterations=5,
+        voltage_limit=10.0,
+    )
+    assert np.abs(res.voltages).max() <= 10.0 + 1e-6
+    assert res.voltages[-1, 2] == pytest.approx(5.0, rel=1e-5)
+
+
+def test_on_axis_strehl_equals_psf_peak_ratio():
+    """|<exp(i phi)>|^2 is the PSF peak relative to the diffraction-limited peak."""
+    n = 64
+    c = np.arange(n) - n // 2
+    y, x = np.meshgrid(c, c, indexing="ij")
+    pupil = np.hypot(x, y) <= 28
+    phase = np.random.default_rng(0).normal(scale=0.6, size=(n, n))
+    peak = psf(phase * pupil, pupil)[n, n]  # oversampling 2: axis at n_fft // 2 = n
+    ref = psf(np.zeros((n, n)), pupil)[n, n]
+    assert strehl_on_axis(phase[pupil], 1.0) == pytest.approx(peak / ref, rel=1e-5)
+    # Marechal: exp(-sigma^2) for a small Gaussian phase
+    small = 0.1 * phase[pupil]
+    assert strehl_on_axis(small, 1.0) == pytest.approx(np.exp(-np.var(small)), rel=2e-3)
+
+
+def test_paper_loop_converges_at_good_seeing():
+    """0.2" seeing, l = 0.2 m, g = 0.5: the loop closes and the Strehl at 1.65 um is high."""
+    cfg = paper_config()
+    system = paper_system()
+    entry = make_bank_entry(system, cfg, 0.2)
+    res = run_loop(system, entry["command_matrix"].values, 0.2, 0.2, 0.5, iterations=300)
+    # uncorrected: ~8.7 rad rms at 0.7 um (D/r0 ~ 10); corrected below 1 rad
+    assert res.turbulence_rms[-50:].mean() > 5.0
+    assert res.residual_rms[-50:].mean() < 0.12 * res.turbulence_rms[-50:].mean()
+    assert res.strehl > 0.85
+    assert res.strehl_series[0] < 0.05  # open loop at the first iteration
+    assert np.all(np.isfinite(res.voltages))
