@@ -1,0 +1,205 @@
+"""Command-line interface: ``curvao loop`` runs one closed loop on the stored system."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from . import __version__
+from .bank import make_bank_entry, select_defocus
+from .config import ConfigError, config_hash, load_config
+from .system import System, make_system_dataset
+
+
+def _progress_printer(stream, every: float = 0.05):
+    start = time.perf_counter()
+    state = {"next": every}
+    tty = stream.isatty()
+
+    def report(t: int, total: int) -> None:
+        frac = t / total
+        if frac + 1e-12 >= state["next"] or t == total:
+            rate = t / max(time.perf_counter() - start, 1e-9)
+            eta = (total - t) / rate
+            stream.write(
+                ("\r" if tty else "") + f"  iteration {t:>7d}/{total} ({100 * frac:5.1f} %)  "
+                f"{rate:6.1f} it/s  eta {eta:6.1f} s" + ("" if tty else "\n")
+            )
+            stream.flush()
+            state["next"] = frac + every
+        if t == total and tty:
+            stream.write("\n")
+
+    return report
+
+
+def _load_system(results: Path, cfg: dict, log) -> System:
+    """The stored system if it matches ``cfg``, else one built in memory.
+
+    The command never writes into ``results/``: the stores belong to the
+    Snakemake pipeline, which tracks how they were made.
+    """
+    from .store import open_store
+
+    path = results / "system.zarr"
+    want = config_hash(cfg)
+    if path.exists():
+        ds = open_store(path)
+        if ds.attrs.get("config_hash") == want:
+            return System.from_dataset(ds.load(), cfg)
+        log(
+            f"{path} was built from another configuration (hash {ds.attrs.get('config_hash')}, "
+            f"now {want}): building the system in memory"
+        )
+    else:
+        log(f"{path} missing: building the system in memory (`snakemake -j2 {path}` stores it)")
+    return System.from_dataset(make_system_dataset(cfg), cfg)
+
+
+def _command_matrix(results: Path, system: System, cfg: dict, defocus: float, log) -> np.ndarray:
+    from .store import open_store
+
+    path = results / "bank.zarr"
+    if path.exists():
+        bank = open_store(path)
+        if bank.attrs.get("config_hash") == config_hash(cfg):
+            try:
+                return np.asarray(select_defocus(bank, defocus)["command_matrix"].values)
+            except KeyError as err:
+                log(f"{err.args[0]}: calibrating at {defocus} m in memory")
+        else:
+            log(f"{path} was built from another configuration: calibrating in memory")
+    else:
+        log(f"{path} missing: calibrating at {defocus} m in memory")
+    entry = make_bank_entry(system, cfg, defocus)
+    return np.asarray(entry["command_matrix"].values)
+
+
+def cmd_loop(args: argparse.Namespace) -> int:
+    """Run one closed loop and print its long-exposure Strehl."""
+    from .simulate import run_loop
+
+    paths = args.config or ["config/config.yaml"]
+    overrides: dict = {"loop": {"gain": args.gain}}
+    if args.iterations is not None:
+        overrides["loop"]["iterations"] = args.iterations
+        overrides["loop"]["discard_iterations"] = min(
+            args.discard if args.discard is not None else 50, args.iterations - 1
+        )
+    elif args.discard is not None:
+        overrides["loop"]["discard_iterations"] = args.discard
+    if args.magnitude is not None:
+        overrides.setdefault("source", {})["magnitude"] = args.magnitude
+    if args.seed is not None:
+        overrides["seed"] = args.seed
+    try:
+        run_cfg = load_config(*paths, overrides=overrides)
+        # the stores are keyed by the configuration without the per-run choices
+        store_cfg = load_config(
+            *paths, overrides=None if args.seed is None else {"seed": args.seed}
+        )
+    except ConfigError as err:
+        print(f"curvao: {err}", file=sys.stderr)
+        return 2
+    if not 0 < args.seeing <= 5:
+        print(f"curvao: --seeing {args.seeing} must lie in (0, 5] arcsec", file=sys.stderr)
+        return 2
+    focal = run_cfg["telescope"]["focal_ratio"] * run_cfg["telescope"]["diameter_m"]
+    if not 0 < args.defocus < focal:
+        print(f"curvao: --defocus {args.defocus} must lie in (0, {focal}) m", file=sys.stderr)
+        return 2
+
+    def log(msg: str) -> None:
+        if not args.quiet:
+            print(f"curvao: {msg}", file=sys.stderr)
+
+    results = Path(args.results)
+    system = _load_system(results, store_cfg, log)
+    system.cfg = run_cfg
+    cmat = _command_matrix(results, system, store_cfg, args.defocus, log)
+    sensor = system.sensor(args.defocus)
+    n_it = int(run_cfg["loop"]["iterations"])
+    log(
+        f'loop: seeing {args.seeing}" defocus {args.defocus} m gain {args.gain} '
+        f"{n_it} iterations, Fresnel grid {sensor.n} px"
+    )
+    progress = None if args.quiet else _progress_printer(sys.stderr)
+    t0 = time.perf_counter()
+    res = run_loop(
+        system,
+        cmat,
+        args.seeing,
+        args.defocus,
+        args.gain,
+        sensor=sensor,
+        keep_voltages=False,
+        progress=progress,
+    )
+    wall = time.perf_counter() - t0
+    out = {
+        "strehl": res.strehl,
+        "seeing": args.seeing,
+        "defocus": args.defocus,
+        "gain": args.gain,
+        "iterations": n_it,
+        "discard_iterations": res.discard,
+        "magnitude": float(run_cfg["source"]["magnitude"]),
+        "seed": int(run_cfg["seed"]),
+        "science_wavelength_m": float(run_cfg["loop"]["science_wavelength_m"]),
+        "residual_rms_rad": float(np.mean(res.residual_rms[res.discard :])),
+        "fresnel_grid": sensor.n,
+        "wall_s": wall,
+        "iter_per_s": n_it / wall,
+        "curvao_version": __version__,
+    }
+    if args.json:
+        print(json.dumps(out))
+    else:
+        print(
+            f"long-exposure Strehl at {out['science_wavelength_m'] * 1e6:.2f} um: "
+            f'{res.strehl:.3f}  (seeing {args.seeing}", l = {args.defocus} m, g = {args.gain}, '
+            f"{n_it} iterations, residual {out['residual_rms_rad']:.3f} rad rms at "
+            f"{run_cfg['wfs']['wavelength_m'] * 1e6:.2f} um)"
+        )
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """Argument parser of the ``curvao`` command."""
+    p = argparse.ArgumentParser(prog="curvao", description=__doc__)
+    p.add_argument("--version", action="version", version=f"curvao {__version__}")
+    sub = p.add_subparsers(dest="command", required=True)
+    lp = sub.add_parser("loop", help="run one closed loop and print its long-exposure Strehl")
+    lp.add_argument("--seeing", type=float, required=True, help="seeing FWHM at 0.5 um [arcsec]")
+    lp.add_argument("--defocus", type=float, required=True, help="defocus l in the f/60 beam [m]")
+    lp.add_argument("--gain", type=float, required=True, help="integrator gain, in (0, 2]")
+    lp.add_argument("--iterations", type=int, help="loop iterations (default: config)")
+    lp.add_argument("--discard", type=int, help="initial iterations discarded (default: config)")
+    lp.add_argument("--magnitude", type=float, help="star magnitude (default: config)")
+    lp.add_argument("--seed", type=int, help="master random seed (default: config)")
+    lp.add_argument(
+        "--config",
+        action="append",
+        metavar="YAML",
+        help="configuration file(s), merged in order (default: config/config.yaml)",
+    )
+    lp.add_argument("--results", default="results", help="folder of the stores (default: results)")
+    lp.add_argument("--json", action="store_true", help="print the result as one JSON object")
+    lp.add_argument("--quiet", action="store_true", help="no progress or notes on stderr")
+    lp.set_defaults(func=cmd_loop)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``curvao`` command."""
+    args = build_parser().parse_args(argv)
+    return int(args.func(args))
+
+
+if __name__ == "__main__":
+    sys.exit(main())
