@@ -65,10 +65,11 @@ def ring_radii(rings: Sequence[int], r_inner: float, r_outer: float) -> np.ndarr
 def ring_offsets(rings: Sequence[int]) -> np.ndarray:
     """Azimuth of the first sector edge of each ring [rad].
 
-    Successive rings are rotated by half a sector so that sector edges do not
-    line up radially (a common layout for curvature systems).
+    Odd rings (1, 3, ...) are rotated by half a sector, ``pi / n_k``, so that
+    sector edges do not line up radially (a common layout for curvature systems).
     """
-    return np.array([0.5 * np.pi / n * (k % 2) for k, n in enumerate(rings)])
+    # half of the sector width 2 pi / n
+    return np.array([np.pi / n * (k % 2) for k, n in enumerate(rings)])
 
 
 def make_subaperture_map(
