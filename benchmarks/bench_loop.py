@@ -22,23 +22,23 @@ import os
 for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ[_var] = "1"
 
-import argparse  # noqa: E402
-import json  # noqa: E402
-import platform  # noqa: E402
-import sys  # noqa: E402
-import time  # noqa: E402
-from pathlib import Path  # noqa: E402
+import argparse
+import json
+import platform
+import sys
+import time
+from pathlib import Path
 
-import numpy as np  # noqa: E402
-import scipy.fft as sfft  # noqa: E402
+import numpy as np
+import scipy.fft as sfft
 
-import curvao  # noqa: E402
-from curvao import wfs  # noqa: E402
-from curvao.bank import make_bank_entry  # noqa: E402
-from curvao.config import load_config  # noqa: E402
-from curvao.pupil import crop, embed  # noqa: E402
-from curvao.simulate import run_loop, turbulence_sequence  # noqa: E402
-from curvao.system import System, make_system_dataset  # noqa: E402
+import curvao
+from curvao import wfs
+from curvao.bank import make_bank_entry
+from curvao.config import load_config
+from curvao.pupil import crop, embed
+from curvao.simulate import run_loop, turbulence_sequence
+from curvao.system import System, make_system_dataset
 
 REPO = Path(__file__).resolve().parents[1]
 

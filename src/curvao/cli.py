@@ -2,6 +2,14 @@
 
 from __future__ import annotations
 
+import os
+
+# One loop runs on one core (parallelism is across loops). Pinning the BLAS pool
+# also makes results bit-identical whatever the machine: a threaded float32
+# matrix-vector product sums in a thread-count-dependent order.
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
 import argparse
 import json
 import sys
