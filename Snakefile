@@ -13,9 +13,9 @@ from snakemake.exceptions import WorkflowError
 
 from curvao.config import (
     ConfigError,
-    config_hash,
     defocus_label,
     defocus_values,
+    stage_hash,
     validate_config,
 )
 
@@ -29,9 +29,9 @@ try:
 except ConfigError as err:
     raise WorkflowError(f"invalid curvao configuration: {err}") from None
 
-# Changing the configuration changes this hash, which every rule takes as a parameter,
-# so Snakemake reruns the stages whose stored products came from another configuration.
-CONFIG_HASH = config_hash(config)
+# Each rule takes the hash of the configuration sections its stage depends on as a
+# parameter, so Snakemake reruns exactly the stages whose inputs changed.
+HASH = {stage: stage_hash(config, stage) for stage in ("system", "calibration", "bank")}
 DEFOCUS_LABELS = [defocus_label(value) for value in defocus_values(config)]
 
 

@@ -31,7 +31,12 @@ def toy_loop(gain, delay, iterations=40):
     v_true = rng.normal(size=n_act)
     phi0 = -(v_true @ ppv)  # a static aberration the mirror can cancel exactly
     res = run_closed_loop(
-        sensor, cmat, ppv, lambda t: phi0, gain=gain, iterations=iterations,
+        sensor,
+        cmat,
+        ppv,
+        lambda t: phi0,
+        gain=gain,
+        iterations=iterations,
         delay_frames=delay,
     )
     return res, phi0
@@ -63,7 +68,12 @@ def test_voltages_are_clipped():
     sensor = LinearSensor(matrix=ppv.copy(), n_pupil=20)
     big = -(np.array([1e3, -1e3, 5.0]) @ ppv)
     res = run_closed_loop(
-        sensor, np.linalg.inv(ppv @ ppv.T), ppv, lambda t: big, gain=1.0, iterations=5,
+        sensor,
+        np.linalg.inv(ppv @ ppv.T),
+        ppv,
+        lambda t: big,
+        gain=1.0,
+        iterations=5,
         voltage_limit=10.0,
     )
     assert np.abs(res.voltages).max() <= 10.0 + 1e-6

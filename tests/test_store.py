@@ -216,3 +216,19 @@ def test_open_zarr_without_provenance_names_it(tmp_path, dataset):
     store.write_store(bare, path)
     with pytest.raises(ValueError, match=r"foreign\.zarr.*config_hash"):
         store.open_store(path)
+
+
+def test_stage_hash_depends_only_on_the_stage_sections(cfg):
+    looped = {**cfg, "loop": {**cfg["loop"], "gain": 0.3}}
+    assert (
+        store.provenance(looped, "system")["stage_hash"]
+        == store.provenance(cfg, "system")["stage_hash"]
+    )
+    assert store.provenance(looped, "all")["stage_hash"] != store.provenance(cfg)["stage_hash"]
+    bent = {**cfg, "dm": {**cfg["dm"], "laplacian_per_volt": 2e-3}}
+    assert (
+        store.provenance(bent, "system")["stage_hash"]
+        != store.provenance(cfg, "system")["stage_hash"]
+    )
+    with pytest.raises(ValueError, match="unknown stage"):
+        store.provenance(cfg, "nonsense")

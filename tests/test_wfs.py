@@ -33,9 +33,7 @@ def pupil() -> np.ndarray:
 
 
 def sensor(pupil, defocus, grid="auto"):
-    return make_curvature_sensor(
-        pupil, DX, LAM, F, defocus, RINGS, R_IN, R_OUT, COLLECT, grid=grid
-    )
+    return make_curvature_sensor(pupil, DX, LAM, F, defocus, RINGS, R_IN, R_OUT, COLLECT, grid=grid)
 
 
 def pupil_xy(pupil):

@@ -32,9 +32,7 @@ def make_bank_entry(system: xr.Dataset | System, cfg: dict, defocus_m: float) ->
     sys_ = system if isinstance(system, System) else System.from_dataset(system, cfg)
     sensor = sys_.sensor(defocus_m)
     cal = cfg["calibration"]
-    imat, volts = interaction_matrix(
-        sensor.signal, sys_.phase_per_volt(), float(cal["poke_rad"])
-    )
+    imat, volts = interaction_matrix(sensor.signal, sys_.phase_per_volt(), float(cal["poke_rad"]))
     cmat, sv, kept = command_matrix(imat, float(cal["svd_threshold"]))
     n_sub, n_act = imat.shape
     return xr.Dataset(

@@ -43,9 +43,7 @@ def interaction_matrix(
     return imat, volts
 
 
-def command_matrix(
-    imat: np.ndarray, threshold: float
-) -> tuple[np.ndarray, np.ndarray, int]:
+def command_matrix(imat: np.ndarray, threshold: float) -> tuple[np.ndarray, np.ndarray, int]:
     """Filtered pseudo-inverse of the interaction matrix.
 
     Singular values below ``threshold`` times the largest are discarded.

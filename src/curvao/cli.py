@@ -20,7 +20,7 @@ import numpy as np
 
 from . import __version__
 from .bank import make_bank_entry, select_defocus
-from .config import ConfigError, config_hash, load_config
+from .config import ConfigError, load_config, stage_hash
 from .system import System, make_system_dataset
 
 
@@ -55,13 +55,13 @@ def _load_system(results: Path, cfg: dict, log) -> System:
     from .store import open_store
 
     path = results / "system.zarr"
-    want = config_hash(cfg)
+    want = stage_hash(cfg, "system")
     if path.exists():
         ds = open_store(path)
-        if ds.attrs.get("config_hash") == want:
+        if ds.attrs.get("stage_hash") == want:
             return System.from_dataset(ds.load(), cfg)
         log(
-            f"{path} was built from another configuration (hash {ds.attrs.get('config_hash')}, "
+            f"{path} was built from another configuration (hash {ds.attrs.get('stage_hash')}, "
             f"now {want}): building the system in memory"
         )
     else:
@@ -75,7 +75,7 @@ def _command_matrix(results: Path, system: System, cfg: dict, defocus: float, lo
     path = results / "bank.zarr"
     if path.exists():
         bank = open_store(path)
-        if bank.attrs.get("config_hash") == config_hash(cfg):
+        if bank.attrs.get("stage_hash") == stage_hash(cfg, "bank"):
             try:
                 return np.asarray(select_defocus(bank, defocus)["command_matrix"].values)
             except KeyError as err:
@@ -107,10 +107,6 @@ def cmd_loop(args: argparse.Namespace) -> int:
         overrides["seed"] = args.seed
     try:
         run_cfg = load_config(*paths, overrides=overrides)
-        # the stores are keyed by the configuration without the per-run choices
-        store_cfg = load_config(
-            *paths, overrides=None if args.seed is None else {"seed": args.seed}
-        )
     except ConfigError as err:
         print(f"curvao: {err}", file=sys.stderr)
         return 2
@@ -127,9 +123,8 @@ def cmd_loop(args: argparse.Namespace) -> int:
             print(f"curvao: {msg}", file=sys.stderr)
 
     results = Path(args.results)
-    system = _load_system(results, store_cfg, log)
-    system.cfg = run_cfg
-    cmat = _command_matrix(results, system, store_cfg, args.defocus, log)
+    system = _load_system(results, run_cfg, log)
+    cmat = _command_matrix(results, system, run_cfg, args.defocus, log)
     sensor = system.sensor(args.defocus)
     n_it = int(run_cfg["loop"]["iterations"])
     log(

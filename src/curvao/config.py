@@ -463,6 +463,42 @@ def config_hash(cfg: Mapping) -> str:
     return hashlib.sha256(text.encode("utf-8")).hexdigest()[:16]
 
 
+#: Configuration sections each stage's products depend on. A stage is rerun (and a
+#: stored product reused) according to the hash of these sections only, so changing,
+#: e.g., the sweep grid does not rebuild the influence functions.
+STAGE_SECTIONS: dict[str, tuple[str, ...]] = {
+    "system": ("seed", "telescope", "wfs", "dm", "atmosphere"),
+    "calibration": ("seed", "telescope", "wfs", "dm", "atmosphere", "calibration"),
+    "bank": ("seed", "telescope", "wfs", "dm", "atmosphere", "calibration", "bank"),
+}
+
+
+def stage_hash(cfg: Mapping, stage: str) -> str:
+    """Hash of the configuration sections a pipeline stage depends on.
+
+    Parameters
+    ----------
+    cfg : mapping
+        Configuration.
+    stage : str
+        A key of :data:`STAGE_SECTIONS`, or ``"all"`` for the whole configuration.
+
+    Returns
+    -------
+    str
+        16 hex digits (see :func:`config_hash`).
+    """
+    if stage == "all":
+        return config_hash(cfg)
+    try:
+        sections = STAGE_SECTIONS[stage]
+    except KeyError:
+        raise ValueError(
+            f"unknown stage {stage!r} (known: {', '.join(STAGE_SECTIONS)}, all)"
+        ) from None
+    return config_hash({key: cfg[key] for key in sections if key in cfg})
+
+
 def defocus_values(cfg: Mapping) -> np.ndarray:
     """Defocus distances of the command-matrix bank.
 

@@ -120,8 +120,10 @@ def make_subaperture_map(
     offsets = ring_offsets(rings)
     first = 0
     for k, count in enumerate(rings):
-        in_ring = (r >= edges[k]) & (r < edges[k + 1]) if k < len(rings) - 1 else (
-            (r >= edges[k]) & (r <= edges[k + 1])
+        in_ring = (
+            (r >= edges[k]) & (r < edges[k + 1])
+            if k < len(rings) - 1
+            else ((r >= edges[k]) & (r <= edges[k + 1]))
         )
         phase = np.mod(theta - offsets[k], 2 * np.pi)
         sector = np.minimum((phase / (2 * np.pi / count)).astype(np.int32), count - 1)

@@ -30,12 +30,12 @@ import zarr.codecs
 import zarr.errors
 
 import curvao
-from curvao.config import config_hash
+from curvao.config import config_hash, stage_hash
 
 __all__ = ["PROVENANCE_KEYS", "open_store", "provenance", "write_store"]
 
 #: Attributes every curvao store carries.
-PROVENANCE_KEYS = ("curvao_version", "config_hash", "seed", "created_utc")
+PROVENANCE_KEYS = ("curvao_version", "config_hash", "seed", "created_utc", "stage", "stage_hash")
 
 #: The one consolidated-metadata policy of the project.
 CONSOLIDATED = True
@@ -43,26 +43,31 @@ CONSOLIDATED = True
 _ZARR_FORMAT = 3
 
 
-def provenance(cfg: dict) -> dict:
+def provenance(cfg: dict, stage: str = "all") -> dict:
     """Provenance attributes for a store produced from a configuration.
 
     Parameters
     ----------
     cfg : dict
         The (merged) configuration the product was computed from.
+    stage : str
+        Pipeline stage (a key of :data:`curvao.config.STAGE_SECTIONS`, or ``"all"``).
 
     Returns
     -------
     dict
         ``curvao_version`` (str), ``config_hash`` (str, :func:`curvao.config.config_hash`),
         ``seed`` (int, the master random seed of ``cfg``) and ``created_utc`` (str, ISO 8601
-        UTC time of the call).
+        UTC time of the call), ``stage`` and ``stage_hash`` (hash of the configuration
+        sections the stage depends on, :func:`curvao.config.stage_hash`).
     """
     return {
         "curvao_version": curvao.__version__,
         "config_hash": config_hash(cfg),
         "seed": int(cfg["seed"]),
         "created_utc": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
+        "stage": stage,
+        "stage_hash": stage_hash(cfg, stage),
     }
 
 

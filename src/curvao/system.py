@@ -58,9 +58,7 @@ def make_system_dataset(cfg: dict) -> xr.Dataset:
     pupil = make_annular_pupil(n_if, dx, g["diameter"], 2 * g["r_inner"])
     r_collect = float(cfg["wfs"]["outer_collection_radius"]) * g["r_outer"]
     n_sa = 2 * int(np.ceil(r_collect / dx)) + 3
-    sa_map = make_subaperture_map(
-        n_sa, dx, g["rings"], g["r_inner"], g["r_outer"], 0.0, r_collect
-    )
+    sa_map = make_subaperture_map(n_sa, dx, g["rings"], g["r_inner"], g["r_outer"], 0.0, r_collect)
     rim = float(cfg["dm"]["outer_radius"]) * g["r_outer"]
     influence = dm.make_influence_functions(
         n_if,

@@ -11,7 +11,7 @@ rule bank_entry:
     output:
         directory("results/bank/defocus_{defocus}.zarr"),
     params:
-        config_hash=CONFIG_HASH,
+        config_hash=HASH["calibration"],
     log:
         "logs/bank/defocus_{defocus}.log",
     threads: 1
@@ -25,7 +25,7 @@ rule bank:
     output:
         directory("results/bank.zarr"),
     params:
-        config_hash=CONFIG_HASH,
+        config_hash=HASH["bank"],
     log:
         "logs/bank.log",
     threads: 1

@@ -5,7 +5,7 @@ rule system:
     output:
         directory("results/system.zarr"),
     params:
-        config_hash=CONFIG_HASH,
+        config_hash=HASH["system"],
     log:
         "logs/system.log",
     threads: 1

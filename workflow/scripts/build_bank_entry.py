@@ -19,6 +19,6 @@ if __name__ == "__main__":
     defocus_m = parse_defocus_label(smk.wildcards.defocus)
     system = store.open_store(smk.input.system).load()
     ds = make_bank_entry(system, smk.config, defocus_m)
-    ds.attrs.update(store.provenance(smk.config))
+    ds.attrs.update(store.provenance(smk.config, "calibration"))
     store.write_store(ds, smk.output[0])
     logging.getLogger("curvao").info("defocus %.3f m: wrote %s", defocus_m, smk.output[0])

@@ -16,6 +16,6 @@ if __name__ == "__main__":
     logging.captureWarnings(True)
 
     ds = make_system_dataset(smk.config)
-    ds.attrs.update(store.provenance(smk.config))
+    ds.attrs.update(store.provenance(smk.config, "system"))
     store.write_store(ds, smk.output[0])
     logging.getLogger("curvao").info("wrote %s", smk.output[0])

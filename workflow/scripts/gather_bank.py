@@ -17,6 +17,6 @@ if __name__ == "__main__":
 
     entries = [store.open_store(path) for path in smk.input]
     ds = gather_bank(entries)
-    ds.attrs.update(store.provenance(smk.config))
+    ds.attrs.update(store.provenance(smk.config, "bank"))
     store.write_store(ds, smk.output[0])
     logging.getLogger("curvao").info("gathered %d entries into %s", len(entries), smk.output[0])
