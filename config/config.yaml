@@ -59,3 +59,11 @@ bank:
 imaging:
   exposure_iterations: 500     # frames summed for the pre-loop long-exposure image (not given)
   oversampling: 2              # image pixels per lambda/D at Nyquist = 2 (Nyquist sampling)
+
+sweep:                         # Sec. 3: every (seeing, defocus, gain) is one closed loop of loop.iterations
+  seeing_arcsec: {start: 0.2, stop: 1.4, num: 22}  # Sec. 3: 22 seeing values between 0.2" and 1.4" (at 0.5 um)
+  defocus_m: {start: 0.1, stop: 1.8, step: 0.1}    # Sec. 3: l = 0.1 .. 1.8 m (each must be a bank value)
+  gain: {start: 0.1, stop: 1.0, step: 0.1}         # Sec. 3 / Table 1: g = 0.1 .. 1.0
+  scheduler_address: null      # null: a LocalCluster with the rule's threads; or "tcp://host:8786"
+  divergence_ratio: 1.0        # flag a loop as diverged when its final residual rms exceeds the
+                               #   open-loop rms times this (our criterion; the paper gives none)

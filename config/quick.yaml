@@ -7,7 +7,14 @@ loop:
   iterations: 1000             # 1 s at 1 kHz instead of 3 s (first 50 still discarded)
 
 bank:
-  defocus_m: {start: 0.3, stop: 1.8, step: 0.3}  # 6 command matrices instead of 30 (Sec. 3 range)
+  defocus_m: {start: 0.2, stop: 1.8, step: 0.2}  # 9 command matrices instead of 30 (the sweep grid)
 
 imaging:
   exposure_iterations: 200     # frames in the pre-loop long-exposure image (default 500)
+
+# Sweep: 7 seeing x 9 defocus x 3 gains = 189 loops of 1000 iterations, about 15 minutes
+# on 2 cores (about 9 s per loop at the paper's size).
+sweep:
+  seeing_arcsec: {start: 0.2, stop: 1.4, num: 7}   # 0.2, 0.4, ..., 1.4"
+  defocus_m: {start: 0.2, stop: 1.8, step: 0.2}
+  gain: {start: 0.3, stop: 0.9, step: 0.3}

@@ -25,3 +25,8 @@ imaging:
 
 bank:
   defocus_m: {start: 0.5, stop: 1.0, step: 0.5}  # two command matrices
+
+sweep:
+  seeing_arcsec: {start: 0.4, stop: 1.0, num: 2}
+  defocus_m: {start: 0.5, stop: 1.0, step: 0.5}
+  gain: {start: 0.3, stop: 0.6, step: 0.3}

@@ -91,7 +91,7 @@ def test_quick_keeps_the_physics(default_cfg):
     quick = C.load_config(DEFAULT, QUICK)
     for section in ("telescope", "wfs", "dm", "source", "atmosphere", "calibration"):
         assert quick[section] == default_cfg[section], section
-    np.testing.assert_array_equal(C.defocus_values(quick), np.round(np.arange(1, 7) * 0.3, 9))
+    np.testing.assert_array_equal(C.defocus_values(quick), np.round(np.arange(1, 10) * 0.2, 9))
     assert quick["loop"]["iterations"] == 1000
 
 
@@ -278,3 +278,24 @@ def test_defocus_label_round_trip(default_cfg):
 def test_defocus_not_on_millimetre_grid_rejected(default_cfg):
     cfg = _with(default_cfg, {"bank": {"defocus_m": {"start": 0.1005, "stop": 0.3005}}})
     assert "bank.defocus_m" in _error(cfg)
+
+
+def test_sweep_axes_of_the_paper(default_cfg):
+    seeing, defocus, gain = C.sweep_axes(default_cfg)
+    assert seeing.size == 22 and seeing[0] == 0.2 and seeing[-1] == 1.4
+    np.testing.assert_array_equal(defocus, np.round(np.arange(1, 19) * 0.1, 9))
+    np.testing.assert_array_equal(gain, np.round(np.arange(1, 11) * 0.1, 9))
+
+
+def test_sweep_defocus_must_be_in_the_bank():
+    with pytest.raises(C.ConfigError, match=r"sweep\.defocus_m.*bank"):
+        C.load_config(
+            DEFAULT, overrides={"sweep": {"defocus_m": {"start": 0.15, "stop": 0.15, "step": 0.1}}}
+        )
+
+
+def test_sweep_gain_out_of_range():
+    with pytest.raises(C.ConfigError, match=r"sweep\.gain\.stop"):
+        C.load_config(
+            DEFAULT, overrides={"sweep": {"gain": {"start": 0.1, "stop": 2.5, "step": 0.1}}}
+        )

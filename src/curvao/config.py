@@ -393,6 +393,17 @@ def _cross_checks(cfg: Mapping) -> None:
             f"< the focal length telescope.focal_ratio * telescope.diameter_m = {focal_length:g} m",
         )
     values = defocus_values(cfg)  # raises if stop - start is not a whole number of steps
+    if "sweep" in cfg:
+        _, sweep_defocus, gains = sweep_axes(cfg)
+        missing = [v for v in sweep_defocus if not np.any(np.abs(values - v) < 1e-9)]
+        if missing:
+            raise _not_allowed(
+                "sweep.defocus_m",
+                float(missing[0]),
+                f"a defocus of the bank (bank.defocus_m gives {values.tolist()})",
+            )
+        if gains.max() > 2:
+            raise _not_allowed("sweep.gain.stop", float(gains.max()), "<= 2")
     for value in values:
         if abs(parse_defocus_label(defocus_label(value)) - value) > 1e-9:
             raise ConfigError(
@@ -499,38 +510,63 @@ def stage_hash(cfg: Mapping, stage: str) -> str:
     return config_hash({key: cfg[key] for key in sections if key in cfg})
 
 
-def defocus_values(cfg: Mapping) -> np.ndarray:
-    """Defocus distances of the command-matrix bank.
+def stepped_values(cfg: Mapping, key: str) -> np.ndarray:
+    """Values ``start, start + step, ..., stop`` of a ``{start, stop, step}`` grid.
 
     Parameters
     ----------
     cfg : mapping
-        Configuration with ``bank.defocus_m.{start, stop, step}`` [m].
+        Configuration.
+    key : str
+        Dotted key of the grid, e.g. ``"bank.defocus_m"``.
 
     Returns
     -------
     ndarray
-        ``start, start + step, ..., stop`` [m] (stop included), rounded to 1e-9 m. The
-        number of steps is ``round((stop - start) / step)``, so floating-point error in
-        the ratio does not drop or add the last value.
+        Stop included, rounded to 1e-9. The number of steps is
+        ``round((stop - start) / step)``, so floating-point error in the ratio does not
+        drop or add the last value.
 
     Raises
     ------
     ConfigError
-        If ``stop - start`` is not a whole number of steps (to 1e-6 of a step).
+        If ``start > stop`` or ``stop - start`` is not a whole number of steps (to 1e-6
+        of a step).
     """
-    grid = cfg["bank"]["defocus_m"]
+    grid: Any = cfg
+    for part in key.split("."):
+        grid = grid[part]
     start, stop, step = (float(grid[k]) for k in ("start", "stop", "step"))
     ratio = (stop - start) / step
     n = round(ratio)
-    if n < 0 or not math.isclose(ratio, n, rel_tol=0.0, abs_tol=1e-6):
+    if n < 0:
+        raise _not_allowed(f"{key}.start", grid["start"], f"<= {key}.stop = {grid['stop']!r}")
+    if not math.isclose(ratio, n, rel_tol=0.0, abs_tol=1e-6):
         raise _not_allowed(
-            "bank.defocus_m.stop",
+            f"{key}.stop",
             grid["stop"],
-            "bank.defocus_m.start plus a whole number of bank.defocus_m.step "
-            f"({start!r} + n * {step!r})",
+            f"{key}.start plus a whole number of {key}.step ({start!r} + n * {step!r})",
         )
     return np.round(start + np.arange(n + 1) * step, 9)
+
+
+def defocus_values(cfg: Mapping) -> np.ndarray:
+    """Defocus distances of the command-matrix bank [m] (see :func:`stepped_values`)."""
+    return stepped_values(cfg, "bank.defocus_m")
+
+
+def sweep_axes(cfg: Mapping) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Seeing [arcsec at 0.5 um], defocus [m] and gain values of the Sec. 3 sweep."""
+    sw = cfg["sweep"]
+    see = sw["seeing_arcsec"]
+    if see["start"] > see["stop"]:
+        raise _not_allowed(
+            "sweep.seeing_arcsec.start",
+            see["start"],
+            f"<= sweep.seeing_arcsec.stop = {see['stop']!r}",
+        )
+    seeing = np.round(np.linspace(float(see["start"]), float(see["stop"]), int(see["num"])), 9)
+    return seeing, stepped_values(cfg, "sweep.defocus_m"), stepped_values(cfg, "sweep.gain")
 
 
 def defocus_label(defocus_m: float) -> str:
