@@ -37,6 +37,10 @@ DEFOCUS_LABELS = [defocus_label(value) for value in defocus_values(config)]
 
 include: "workflow/rules/system.smk"
 include: "workflow/rules/bank.smk"
+include: "workflow/rules/sweep.smk"
+include: "workflow/rules/longexposure.smk"
+include: "workflow/rules/fits.smk"
+include: "workflow/rules/figures.smk"
 
 
 rule all:

@@ -1,0 +1,1 @@
+# Stage: figures (filled by its owner).

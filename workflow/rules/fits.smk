@@ -1,0 +1,1 @@
+# Stage: fits (filled by its owner).

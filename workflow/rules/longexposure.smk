@@ -1,0 +1,1 @@
+# Stage: longexposure (filled by its owner).

@@ -1,0 +1,1 @@
+# Stage: sweep (filled by its owner).
