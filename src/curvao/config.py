@@ -481,7 +481,23 @@ STAGE_SECTIONS: dict[str, tuple[str, ...]] = {
     "system": ("seed", "telescope", "wfs", "dm", "atmosphere"),
     "calibration": ("seed", "telescope", "wfs", "dm", "atmosphere", "calibration"),
     "bank": ("seed", "telescope", "wfs", "dm", "atmosphere", "calibration", "bank"),
+    "sweep": (
+        "seed",
+        "telescope",
+        "wfs",
+        "dm",
+        "atmosphere",
+        "calibration",
+        "bank",
+        "source",
+        "loop",
+        "sweep",
+    ),
 }
+
+
+#: Keys that never change a product (where to compute, defaults of other commands).
+HASH_IGNORED: tuple[str, ...] = ("sweep.scheduler_address", "loop.gain")
 
 
 def stage_hash(cfg: Mapping, stage: str) -> str:
@@ -507,7 +523,12 @@ def stage_hash(cfg: Mapping, stage: str) -> str:
         raise ValueError(
             f"unknown stage {stage!r} (known: {', '.join(STAGE_SECTIONS)}, all)"
         ) from None
-    return config_hash({key: cfg[key] for key in sections if key in cfg})
+    picked = {key: cfg[key] for key in sections if key in cfg}
+    for dotted in HASH_IGNORED:
+        section, key = dotted.split(".")
+        if section in picked and isinstance(picked[section], Mapping):
+            picked[section] = {k: v for k, v in picked[section].items() if k != key}
+    return config_hash(picked)
 
 
 def stepped_values(cfg: Mapping, key: str) -> np.ndarray:

@@ -40,6 +40,10 @@ class LoopResult:
         Piston-removed residual phase rms over the pupil [rad at the sensing wavelength].
     turbulence_rms : ndarray, shape (iterations,)
         Piston-removed uncorrected phase rms [rad at the sensing wavelength].
+    mirror_variance : ndarray, shape (iterations,)
+        Piston-removed spatial variance of the mirror phase ``2 k I V`` over the
+        pupil [rad^2 at the sensing wavelength]: the phase estimate from the
+        voltages (paper Sec. 4).
     voltages : ndarray, shape (iterations, n_act) or None
         Voltages applied during each iteration [V].
     discard : int
@@ -50,6 +54,7 @@ class LoopResult:
     strehl_series: np.ndarray
     residual_rms: np.ndarray
     turbulence_rms: np.ndarray
+    mirror_variance: np.ndarray
     voltages: np.ndarray | None
     discard: int
 
@@ -150,10 +155,13 @@ def run_closed_loop(
     strehl = np.empty(iterations)
     res_rms = np.empty(iterations)
     turb_rms = np.empty(iterations)
+    mirror_var = np.empty(iterations)
     history = np.empty((iterations, n_act), dtype=np.float32) if keep_voltages else None
     for t in range(iterations):
         phi_turb = turbulence(t)
-        residual = phi_turb + (volts.astype(np.float32) @ ppv)
+        mirror = volts.astype(np.float32) @ ppv
+        residual = phi_turb + mirror
+        mirror_var[t] = np.var(mirror)
         if history is not None:
             history[t] = volts
         turb_rms[t] = np.std(phi_turb)
@@ -176,6 +184,7 @@ def run_closed_loop(
         strehl_series=strehl,
         residual_rms=res_rms,
         turbulence_rms=turb_rms,
+        mirror_variance=mirror_var,
         voltages=history,
         discard=discard,
     )

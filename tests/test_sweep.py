@@ -1,0 +1,103 @@
+"""Sweep: per-loop summary, resumable work store, determinism across workers and restarts."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+import xarray as xr
+
+from curvao.bank import gather_bank, make_bank_entry
+from curvao.config import defocus_values, load_config, sweep_axes
+from curvao.store import provenance, write_store
+from curvao.sweep import finalize, loop_summary, open_or_create_work_store, run_sweep
+from curvao.system import System, make_system_dataset
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def stores(tmp_path_factory):
+    """System and bank stores of the tiny test configuration."""
+    cfg = load_config(REPO / "config/config.yaml", REPO / "config/test.yaml")
+    root = tmp_path_factory.mktemp("sweep")
+    ds = make_system_dataset(cfg)
+    ds.attrs.update(provenance(cfg, "system"))
+    write_store(ds, root / "system.zarr")
+    system = System.from_dataset(ds, cfg)
+    bank = gather_bank([make_bank_entry(system, cfg, float(d)) for d in defocus_values(cfg)])
+    bank.attrs.update(provenance(cfg, "bank"))
+    write_store(bank, root / "bank.zarr")
+    return cfg, root
+
+
+def fake_result(res_rms, turb_rms, discard=2):
+    n = len(res_rms)
+    return SimpleNamespace(
+        strehl=0.5,
+        residual_rms=np.asarray(res_rms, float),
+        turbulence_rms=np.asarray(turb_rms, float),
+        mirror_variance=np.ones(n),
+        discard=discard,
+    )
+
+
+def test_divergence_criterion_uses_the_last_tenth():
+    turb = np.full(100, 2.0)
+    calm = loop_summary(fake_result(np.r_[np.full(90, 5.0), np.full(10, 0.5)], turb), 1.0)
+    assert not calm["diverged"]
+    runaway = loop_summary(fake_result(np.r_[np.full(90, 0.5), np.full(10, 2.5)], turb), 1.0)
+    assert runaway["diverged"]
+    assert loop_summary(fake_result(np.r_[np.full(99, 0.5), np.nan], turb), 1.0)["diverged"]
+    assert runaway["dm_phase_variance"] == 1.0
+
+
+def run_full(cfg, root, work, **kw):
+    return run_sweep(root / "system.zarr", root / "bank.zarr", cfg, work, **kw)
+
+
+def test_interrupted_sweep_resumes_to_the_uninterrupted_result(stores, tmp_path):
+    cfg, root = stores
+    n_seeing, n_defocus, _ = (a.size for a in sweep_axes(cfg))
+    # reference: one uninterrupted run on two workers
+    ref_work = tmp_path / "ref.zarr"
+    assert run_full(cfg, root, ref_work, n_workers=2).all()
+    ref = finalize(ref_work, tmp_path / "ref_final.zarr", cfg).load()
+
+    # interrupted after 2 tasks on one worker
+    work = tmp_path / "work.zarr"
+    done = run_full(cfg, root, work, n_workers=1, max_tasks=2)
+    assert done.sum() == 2
+    # a reader mid-run sees finished values or NaN, and the done flags
+    partial = xr.open_zarr(work).load()
+    finished = partial["done"].values
+    assert finished.sum() == 2
+    assert np.all(np.isfinite(partial["strehl"].values[finished]))
+    assert np.all(np.isnan(partial["strehl"].values[~finished]))
+    with pytest.raises(RuntimeError, match="not done"):
+        finalize(work, tmp_path / "early.zarr", cfg)
+
+    # the restart runs only the missing tasks
+    lines = []
+    done = run_full(cfg, root, work, n_workers=1, report=lines.append)
+    assert done.all()
+    assert f"{n_seeing * n_defocus - 2} to run" in lines[0]
+    result = finalize(work, tmp_path / "final.zarr", cfg).load()
+    for name in ("strehl", "residual_rms", "turbulence_rms", "dm_phase_variance", "diverged"):
+        np.testing.assert_array_equal(result[name].values, ref[name].values, err_msg=name)
+    assert result["strehl"].attrs["units"] == "1"
+    assert result["seeing"].attrs["units"] == "arcsec"
+
+
+def test_work_store_of_another_configuration_is_replaced(stores, tmp_path):
+    cfg, _ = stores
+    work = tmp_path / "w.zarr"
+    open_or_create_work_store(work, cfg)
+    import zarr
+
+    zarr.open_group(str(work), mode="r+")["done"][0, 0] = True
+    assert open_or_create_work_store(work, cfg).sum() == 1  # same config: kept
+    other = {**cfg, "loop": {**cfg["loop"], "iterations": 150}}
+    assert open_or_create_work_store(work, other).sum() == 0  # other config: afresh
