@@ -14,9 +14,10 @@ wfs:
   wavelength_m: 0.7e-6         # Table 1: sensing wavelength 0.7 um
   rings: [8, 16, 24, 32]       # Fig. 1 shows 80 sub-apertures on rings; counts not given: our choice
   outer_collection_radius: 1.6 # outer ring collects light out to 1.6 pupil radii (YAO convention)
-  grid: auto                   # Fresnel grid [px]: an int, or "auto" = per-defocus size, >= 512 px and
-                               #   n dx^2 >= 0.94 lambda z (1152 px at l = 0.1 m, 576 at 0.2, 512 from 0.3);
-                               #   set by the convergence check in tests/test_wfs.py (YAO uses 512)
+  grid: auto                   # Fresnel grid [px]: an int, or "auto" = per defocus, the smallest grid on
+                               #   which no light up to Nyquist wraps into the 1.6 R collection disc:
+                               #   900 px at l = 0.1 m, 600 at 0.2, 400 at 0.6, 360 from 1.0 m
+                               #   (curvao.wfs.fresnel_grid_size; checked in tests/test_wfs.py)
   field_stop_arcsec: 4.0       # sky area per sub-aperture for the sky background (not in the paper)
 
 dm:

@@ -155,7 +155,7 @@ def strong_turbulence(pupil) -> np.ndarray:
     return win[pupil]
 
 
-@pytest.mark.parametrize("defocus", [0.1, 0.2, 0.5, 1.8, 3.0])
+@pytest.mark.parametrize("defocus", [0.1, 0.2, 0.3, 0.4, 0.6, 1.0, 1.8, 3.0])
 def test_automatic_grid_is_converged(pupil, strong_turbulence, defocus):
     """The automatic Fresnel grid agrees with a grid 1.5x larger at 1.4" seeing."""
     s = sensor(pupil, defocus)
@@ -163,7 +163,8 @@ def test_automatic_grid_is_converged(pupil, strong_turbulence, defocus):
     a = s.signal(strong_turbulence)
     b = ref.signal(strong_turbulence)
     err = np.linalg.norm(a - b) / np.linalg.norm(b)
-    assert err < 0.01, (s.n, err)
+    print(f"l = {defocus} m: {s.n} px vs {ref.n} px: {err:.1e}")
+    assert err < 2e-3, (s.n, err)
 
 
 def test_small_grid_is_not_converged_at_small_defocus(pupil, strong_turbulence):

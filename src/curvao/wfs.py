@@ -16,10 +16,11 @@ pupil coordinates) and the signal is ``(I_+ - I_-) / (I_+ + I_-)``.
 
 The transfer-function propagator is exact for the periodic continuation of the
 grid: light diffracted further than the guard band between the collection
-radius and the grid edge wraps around. The grid size is therefore chosen by a
-convergence test (see ``tests/test_wfs.py``); :func:`fresnel_grid_size` gives
-the size at which the chirp ``H`` is sampled without aliasing,
-``n dx^2 >= lambda z``.
+radius and the grid edge wraps around and lands in the wrong sub-aperture.
+Light at spatial frequency ``f`` moves by ``lambda z f``; :func:`fresnel_grid_size`
+makes the grid wide enough that light up to the grid's Nyquist frequency
+``1 / (2 dx)``, leaving the pupil edge, cannot wrap back into the collection
+disc (see there). ``tests/test_wfs.py`` checks the choice against larger grids.
 
 In the geometric-optics limit the transport-of-intensity equation gives,
 inside a uniformly illuminated region, ``signal = -(lambda z / 2 pi) lap(phi)``
@@ -42,25 +43,11 @@ FAST_SIZES = tuple(
             2**a * 3**b * 5**c
             for a in range(1, 13)
             for b in range(0, 4)
-            for c in range(0, 3)
+            for c in range(0, 4)
             if 2**a * 3**b * 5**c <= 8192
         }
     )
 )
-
-
-GUARD_FACTOR = 1.44
-"""Smallest automatic grid, in units of the collection-disc diameter (1.6 R -> 512 px)."""
-
-SAMPLING_MARGIN = 0.94
-"""Automatic grids satisfy ``n dx^2 >= SAMPLING_MARGIN * lambda z``.
-
-Measured for the paper's system (seeing 1.4", the worst case of the sweep, a
-subharmonic screen), relative change of the signal against a 1920 px grid:
-l = 0.1 m (unaliased from 1219 px): 512 px 42 %, 960 px 0.013 %, 1152 px 0.006 %;
-l = 0.2 m (610 px): 512 px 1.2 %, 576 px 0.017 %; l = 0.3 m: 512 px 0.02 %.
-The margin 0.94 gives 1152 px at 0.1 m, 576 px at 0.2 m and 512 px from 0.3 m on.
-"""
 
 
 def fresnel_distance(focal_length_m: float, defocus_m: float) -> float:
@@ -86,11 +73,29 @@ def fresnel_distance(focal_length_m: float, defocus_m: float) -> float:
 
 
 def fresnel_grid_size(
-    dx_m: float, wavelength_m: float, z_m: float, minimum: int, margin: float = 1.0
+    dx_m: float,
+    wavelength_m: float,
+    z_m: float,
+    r_pupil_m: float,
+    r_collect_m: float,
+    minimum: int = 0,
 ) -> int:
-    """Smallest FFT-friendly grid size with an unaliased transfer function.
+    """Smallest FFT-friendly grid on which no light wraps into the collection disc.
 
-    The chirp ``H_z`` is sampled without aliasing when ``n dx^2 >= lambda z``.
+    Light leaving the pupil edge (radius ``R``) at the grid's Nyquist frequency
+    ``1 / (2 dx)`` moves by ``lambda z / (2 dx)``. On a periodic grid of width
+    ``n dx`` it re-enters the collection disc (radius ``R_c``) once it has moved
+    further than ``n dx - R - R_c``, so the grid needs
+
+        n >= (R + R_c) / dx + lambda z / (2 dx^2),
+
+    and at least the collection disc itself, ``n >= 2 R_c / dx + 4``.
+
+    Measured on the paper's system at 1.4" seeing (the sweep's worst case),
+    relative change of the signal against a 1024 px grid: l = 0.3 m needs 489 px
+    (432 px: 1.0 %, 480 px: 0.04 %); l = 0.4 m, 438 px (384 px: 2.1 %, 432 px:
+    0.06 %); l = 0.6 m, 387 px (384 px: 0.09 %); l = 0.1 m, 896 px (512 px: 42 %,
+    960 px: 0.013 %). The fixed 512 px of YAO is off by 1.2 % at l = 0.2 m.
 
     Parameters
     ----------
@@ -100,17 +105,18 @@ def fresnel_grid_size(
         Sensing wavelength [m].
     z_m : float
         Propagation distance [m].
+    r_pupil_m, r_collect_m : float
+        Pupil radius and collection radius [m].
     minimum : int
-        Lower bound on the grid size (it must hold the collection area) [pixels].
-    margin : float
-        Factor applied to the sampling requirement.
+        Lower bound (e.g. the phase grid) [pixels].
 
     Returns
     -------
     int
-        Grid size [pixels], a product of small primes.
+        Grid size [pixels], a product of 2, 3 and 5.
     """
-    need = max(minimum, int(np.ceil(margin * wavelength_m * z_m / dx_m**2)))
+    wrap = (r_pupil_m + r_collect_m) / dx_m + wavelength_m * z_m / (2 * dx_m**2)
+    need = max(minimum, int(np.ceil(wrap)), int(np.ceil(2 * r_collect_m / dx_m)) + 4)
     for n in FAST_SIZES:
         if n >= need:
             return n
@@ -292,8 +298,7 @@ def make_curvature_sensor(
     grid : int or "auto"
         Fresnel grid size [pixels]; ``"auto"`` picks :func:`fresnel_grid_size`.
     min_grid : int, optional
-        Smallest grid for ``"auto"``; default: :data:`GUARD_FACTOR` times the
-        collection diameter, rounded up to a fast size (512 px for the paper).
+        Smallest grid for ``"auto"`` (default: the phase grid).
 
     Returns
     -------
@@ -304,8 +309,8 @@ def make_curvature_sensor(
     r_collect = outer_collection_radius * r_outer_m
     need = int(np.ceil(2 * r_collect / dx_m)) + 2
     if grid == "auto":
-        floor = min_grid if min_grid is not None else int(np.ceil(GUARD_FACTOR * need))
-        n = fresnel_grid_size(dx_m, wavelength_m, z, max(floor, m), margin=SAMPLING_MARGIN)
+        floor = max(m, min_grid or 0)
+        n = fresnel_grid_size(dx_m, wavelength_m, z, r_outer_m, r_collect, floor)
     else:
         n = int(grid)
         if n < max(need, m):
