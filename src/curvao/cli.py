@@ -1,4 +1,5 @@
-"""Command-line interface: ``curvao loop`` runs one closed loop on the stored system."""
+"""Command-line interface: ``curvao loop`` runs one closed loop on the stored system;
+``curvao show`` prints a summary of a store."""
 
 from __future__ import annotations
 
@@ -172,6 +173,13 @@ def cmd_loop(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_show(args: argparse.Namespace) -> int:
+    """Print a readable summary of a store, or the values of one of its variables."""
+    from .show import run
+
+    return run(args.store, args.var)
+
+
 def build_parser() -> argparse.ArgumentParser:
     """Argument parser of the ``curvao`` command."""
     p = argparse.ArgumentParser(prog="curvao", description=__doc__)
@@ -195,6 +203,10 @@ def build_parser() -> argparse.ArgumentParser:
     lp.add_argument("--json", action="store_true", help="print the result as one JSON object")
     lp.add_argument("--quiet", action="store_true", help="no progress or notes on stderr")
     lp.set_defaults(func=cmd_loop)
+    sp = sub.add_parser("show", help="print a readable summary of a curvao store")
+    sp.add_argument("store", metavar="STORE", help="a Zarr store, e.g. results/fits.zarr")
+    sp.add_argument("--var", metavar="NAME", help="print the values of this variable instead")
+    sp.set_defaults(func=cmd_show)
     return p
 
 
