@@ -104,6 +104,8 @@ def run_closed_loop(
     voltage_limit: float = np.inf,
     keep_voltages: bool = True,
     progress: Callable[[int, int], None] | None = None,
+    controller: Callable[[int, np.ndarray], tuple[CurvatureSensor, np.ndarray] | None]
+    | None = None,
 ) -> LoopResult:
     """Run one closed loop with an integrator.
 
@@ -138,6 +140,10 @@ def run_closed_loop(
         Keep the voltage history.
     progress : callable, optional
         Called as ``progress(t, iterations)`` after each iteration.
+    controller : callable, optional
+        Called as ``controller(t, mirror_variance[:t])`` before iteration ``t``;
+        it may return a new ``(sensor, cmat)`` pair (e.g. another defocus of
+        the bank), used from iteration ``t`` on. The voltages are kept.
 
     Returns
     -------
@@ -158,6 +164,10 @@ def run_closed_loop(
     mirror_var = np.empty(iterations)
     history = np.empty((iterations, n_act), dtype=np.float32) if keep_voltages else None
     for t in range(iterations):
+        if controller is not None:
+            switch = controller(t, mirror_var[:t])
+            if switch is not None:
+                sensor, cm = switch[0], np.asarray(switch[1], dtype=np.float64)
         phi_turb = turbulence(t)
         mirror = volts.astype(np.float32) @ ppv
         residual = phi_turb + mirror

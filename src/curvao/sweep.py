@@ -224,6 +224,10 @@ def write_task(path: Path, i: int, j: int, result: dict[str, np.ndarray]) -> Non
 def _client(n_workers: int, address: str | None):
     from dask.distributed import Client, LocalCluster
 
+    # keep the sweep's own progress readable: the scheduler's chatter stays out of the log
+    for name in list(logging.root.manager.loggerDict):
+        if name.startswith("distributed"):
+            logging.getLogger(name).setLevel(logging.WARNING)
     address = address or os.environ.get("DASK_SCHEDULER_ADDRESS")
     if address:
         log.info("using the dask scheduler at %s", address)
