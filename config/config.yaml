@@ -68,3 +68,5 @@ sweep:                         # Sec. 3: every (seeing, defocus, gain) is one cl
   scheduler_address: null      # null: a LocalCluster with the rule's threads; or "tcp://host:8786"
   divergence_ratio: 1.0        # flag a loop as diverged when its final residual rms exceeds the
                                #   open-loop rms times this (our criterion; the paper gives none)
+  abort_ratio: 10.0            # stop a loop whose residual rms stays above 10x the open-loop rms for
+                               #   10 iterations (diverged, Strehl ~0 from then on); null: never

@@ -107,3 +107,21 @@ def test_paper_loop_converges_at_good_seeing():
     assert res.strehl > 0.85
     assert res.strehl_series[0] < 0.05  # open loop at the first iteration
     assert np.all(np.isfinite(res.voltages))
+
+
+def test_diverging_loop_is_stopped_early_when_asked():
+    """g = 2.5 without delay: e_{t+1} = -1.5 e_t grows; the loop stops once the residual
+    has stayed above 10x the open-loop rms for 10 iterations."""
+    rng = np.random.default_rng(5)
+    ppv = rng.normal(size=(6, 50))
+    sensor = LinearSensor(matrix=ppv.copy(), n_pupil=50)
+    phi0 = -(rng.normal(size=6) @ ppv)
+    kw = dict(gain=2.5, iterations=60)
+    cm = np.linalg.inv(ppv @ ppv.T)
+    full = run_closed_loop(sensor, cm, ppv, lambda t: phi0, **kw)
+    stop = run_closed_loop(sensor, cm, ppv, lambda t: phi0, abort_ratio=10.0, **kw)
+    first = int(np.argmax(full.residual_rms > 10 * np.std(phi0)))  # 1.5^t > 10 -> t = 6
+    assert first == 6
+    assert full.aborted_at is None and stop.aborted_at == first + 10
+    np.testing.assert_array_equal(stop.residual_rms[: first + 10], full.residual_rms[: first + 10])
+    assert np.all(np.isnan(stop.residual_rms[first + 10 :]))

@@ -48,6 +48,8 @@ class LoopResult:
         Voltages applied during each iteration [V].
     discard : int
         Number of initial iterations excluded from ``strehl``.
+    aborted_at : int or None
+        Iteration at which a diverged loop was stopped (see ``abort_ratio``).
     """
 
     strehl: float
@@ -57,6 +59,7 @@ class LoopResult:
     mirror_variance: np.ndarray
     voltages: np.ndarray | None
     discard: int
+    aborted_at: int | None = None
 
 
 @dataclass
@@ -106,6 +109,8 @@ def run_closed_loop(
     progress: Callable[[int, int], None] | None = None,
     controller: Callable[[int, np.ndarray], tuple[CurvatureSensor, np.ndarray] | None]
     | None = None,
+    abort_ratio: float | None = None,
+    abort_after: int = 10,
 ) -> LoopResult:
     """Run one closed loop with an integrator.
 
@@ -144,6 +149,13 @@ def run_closed_loop(
         Called as ``controller(t, mirror_variance[:t])`` before iteration ``t``;
         it may return a new ``(sensor, cmat)`` pair (e.g. another defocus of
         the bank), used from iteration ``t`` on. The voltages are kept.
+    abort_ratio : float, optional
+        Stop early once the residual rms has exceeded ``abort_ratio`` times the
+        uncorrected rms for ``abort_after`` consecutive iterations (a diverged
+        loop: the mirror adds far more aberration than it removes). The
+        remaining iterations are given the mean instantaneous Strehl of those
+        last ``abort_after`` iterations (~0) and NaN rms values; ``aborted_at``
+        records the iteration. ``None`` (default) always runs to the end.
 
     Returns
     -------
@@ -163,6 +175,8 @@ def run_closed_loop(
     turb_rms = np.empty(iterations)
     mirror_var = np.empty(iterations)
     history = np.empty((iterations, n_act), dtype=np.float32) if keep_voltages else None
+    aborted_at = None
+    runaway = 0
     for t in range(iterations):
         if controller is not None:
             switch = controller(t, mirror_var[:t])
@@ -189,12 +203,25 @@ def run_closed_loop(
         volts = np.clip(volts + update, -voltage_limit, voltage_limit)
         if progress is not None:
             progress(t + 1, iterations)
+        if abort_ratio is not None:
+            runaway = runaway + 1 if res_rms[t] > abort_ratio * turb_rms[t] else 0
+            if runaway >= abort_after and t + 1 < iterations:
+                aborted_at = t + 1
+                strehl[t + 1 :] = np.mean(strehl[t + 1 - abort_after : t + 1])
+                for series in (res_rms, turb_rms, mirror_var):
+                    series[t + 1 :] = np.nan
+                if history is not None:
+                    history[t + 1 :] = np.nan
+                break
+    if aborted_at is not None and progress is not None:
+        progress(iterations, iterations)
     return LoopResult(
-        strehl=float(np.mean(strehl[discard:])),
+        strehl=float(np.mean(strehl[discard:])),  # aborted tail: filled with ~0 above
         strehl_series=strehl,
         residual_rms=res_rms,
         turbulence_rms=turb_rms,
         mirror_variance=mirror_var,
         voltages=history,
         discard=discard,
+        aborted_at=aborted_at,
     )

@@ -77,6 +77,7 @@ def run_loop(
     sensor: CurvatureSensor | None = None,
     keep_voltages: bool = True,
     progress: Callable[[int, int], None] | None = None,
+    abort_ratio: float | None = None,
 ) -> LoopResult:
     """One closed loop of the configured system.
 
@@ -99,6 +100,8 @@ def run_loop(
         Keep the voltage history.
     progress : callable, optional
         ``progress(t, iterations)``.
+    abort_ratio : float, optional
+        Early stop of diverged loops (see :func:`curvao.loop.run_closed_loop`).
     """
     cfg = system.cfg
     n_it = int(cfg["loop"]["iterations"] if iterations is None else iterations)
@@ -123,4 +126,5 @@ def run_loop(
         voltage_limit=limit,
         keep_voltages=keep_voltages,
         progress=progress,
+        abort_ratio=abort_ratio,
     )

@@ -54,7 +54,8 @@ RESULT_VARIABLES: dict[str, tuple[str, str, str]] = {
     ),
     "diverged": (
         "1",
-        "loop diverged: final residual rms above sweep.divergence_ratio x open-loop rms",
+        "loop diverged: final residual rms above sweep.divergence_ratio x open-loop rms, or "
+        "stopped early (sweep.abort_ratio)",
         "bool",
     ),
 }
@@ -63,9 +64,10 @@ FILL = {"float64": np.nan, "bool": False}
 
 def loop_summary(res, divergence_ratio: float) -> dict[str, float | bool]:
     """Reduce a :class:`curvao.loop.LoopResult` to the sweep's per-loop numbers."""
-    kept = slice(res.discard, None)
-    n = res.residual_rms.size
-    tail = slice(max(res.discard, n - max(1, n // 10)), None)
+    aborted = getattr(res, "aborted_at", None)
+    n = res.residual_rms.size if aborted is None else aborted
+    kept = slice(min(res.discard, n - 1), n)
+    tail = slice(max(kept.start, n - max(1, n // 10)), n)
     final_res = float(np.mean(res.residual_rms[tail]))
     final_turb = float(np.mean(res.turbulence_rms[tail]))
     return {
@@ -73,7 +75,11 @@ def loop_summary(res, divergence_ratio: float) -> dict[str, float | bool]:
         "residual_rms": float(np.mean(res.residual_rms[kept])),
         "turbulence_rms": float(np.mean(res.turbulence_rms[kept])),
         "dm_phase_variance": float(np.mean(res.mirror_variance[kept])),
-        "diverged": bool(not np.isfinite(final_res) or final_res > divergence_ratio * final_turb),
+        "diverged": bool(
+            aborted is not None
+            or not np.isfinite(final_res)
+            or final_res > divergence_ratio * final_turb
+        ),
     }
 
 
@@ -83,9 +89,19 @@ def run_task(
     """All gains of one (seeing, defocus): arrays of shape (n_gain,) per variable."""
     sensor = system.sensor(defocus)
     ratio = float(system.cfg["sweep"]["divergence_ratio"])
+    abort = system.cfg["sweep"].get("abort_ratio")
     rows = []
     for g in gains:
-        res = run_loop(system, cmat, seeing, defocus, float(g), sensor=sensor, keep_voltages=False)
+        res = run_loop(
+            system,
+            cmat,
+            seeing,
+            defocus,
+            float(g),
+            sensor=sensor,
+            keep_voltages=False,
+            abort_ratio=None if abort is None else float(abort),
+        )
         rows.append(loop_summary(res, ratio))
     return {k: np.array([r[k] for r in rows]) for k in RESULT_VARIABLES}
 
@@ -236,7 +252,9 @@ def _client(n_workers: int, address: str | None):
         n_workers=n_workers,
         threads_per_worker=1,
         processes=True,
-        dashboard_address=None,
+        # ":0": any free port. With None distributed still binds its HTTP routes to
+        # 8787 and warns when a second sweep (another Snakemake job) holds it.
+        dashboard_address=":0",
         silence_logs=logging.WARNING,
     )
     return Client(cluster), cluster
