@@ -1,0 +1,1 @@
+# Stage: adaptive (Sec. 4), filled by its owner.
