@@ -493,6 +493,20 @@ STAGE_SECTIONS: dict[str, tuple[str, ...]] = {
         "loop",
         "sweep",
     ),
+    "longexposure": ("seed", "telescope", "wfs", "dm", "atmosphere", "loop", "imaging", "sweep"),
+    "fits": (
+        "seed",
+        "telescope",
+        "wfs",
+        "dm",
+        "atmosphere",
+        "calibration",
+        "bank",
+        "source",
+        "loop",
+        "imaging",
+        "sweep",
+    ),
 }
 
 

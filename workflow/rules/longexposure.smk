@@ -1,1 +1,16 @@
-# Stage: longexposure (filled by its owner).
+# Stage: uncorrected long-exposure images before the loop and their theta50 (paper Eq. 4),
+# one per seeing of the sweep, from the system's phase screen.
+
+
+rule longexposure:
+    input:
+        system="results/system.zarr",
+    output:
+        directory("results/longexposure.zarr"),
+    params:
+        config_hash=HASH["longexposure"],
+    log:
+        "logs/longexposure.log",
+    threads: 1
+    script:
+        "../scripts/build_longexposure.py"

@@ -1,0 +1,415 @@
+"""Sec. 3 analysis of the sweep: optimum per seeing, constant-defocus curves, k2 of Eq. 4.
+
+Pure functions on xarray datasets (no file access); the stores are read and written by
+``workflow/scripts/build_fits.py``.
+
+* :func:`optimum`: per seeing, the (defocus, gain) of the highest finite long-exposure
+  Strehl of the sweep: l0, g0 (Fig. 2 triangles).
+* :func:`constant_defocus_curves`: the Strehl when the defocus is held at the minimum,
+  mean or maximum of the l0 values (each snapped to the nearest sweep defocus), with the
+  gain re-optimised per seeing (Fig. 2 dashed, dotted, dash-dotted).
+* :func:`eq4_abscissa` and :func:`fit_through_origin`: Eq. 4 of the paper,
+  ``l0 = k2 (lambda_I / lambda_S)^(1/5) f^2 sqrt(N) / D * theta50``, is a line through
+  the origin in ``x = (lambda_I / lambda_S)^(1/5) f^2 sqrt(N) / D * theta50``; k2 is its
+  least-squares slope, with the standard error from the residual scatter.
+* :func:`make_fits_dataset`: all of it, plus the defocus Eq. 4 prescribes per seeing
+  (snapped to the sweep grid) and the best-gain Strehl there (Fig. 2 solid line).
+
+NaN handling: the sweep marks loops not computed with NaN Strehl; every maximum here
+is over the finite values only, and a seeing with none gives NaN (and is left out of
+the k2 fit). Ties go to the smallest defocus, then the smallest gain.
+"""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+import xarray as xr
+
+from .longexposure import require
+from .units import ARCSEC
+
+__all__ = [
+    "LONGEXPOSURE_VARIABLES",
+    "POLICIES",
+    "SWEEP_VARIABLES",
+    "constant_defocus_curves",
+    "eq4_abscissa",
+    "fit_through_origin",
+    "make_fits_dataset",
+    "optimum",
+    "require",
+    "snap",
+]
+
+#: Variables (and dims) the fits read from ``results/sweep.zarr``.
+SWEEP_VARIABLES: dict[str, tuple[str, ...]] = {"strehl": ("seeing", "defocus", "gain")}
+#: Variables (and dims) the fits read from ``results/longexposure.zarr``.
+LONGEXPOSURE_VARIABLES: dict[str, tuple[str, ...]] = {"theta50": ("seeing",)}
+#: Constant-defocus policies, in the order of the ``policy`` coordinate.
+POLICIES: tuple[str, ...] = ("minimum", "mean", "maximum")
+
+_SEEING = {"units": "arcsec", "long_name": "seeing FWHM at 0.5 um"}
+
+
+def _strehl_array(sweep: xr.Dataset) -> np.ndarray:
+    return np.asarray(sweep["strehl"].transpose("seeing", "defocus", "gain").values, dtype=float)
+
+
+def _masked_argmax(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Argmax over the last axis of the finite entries, and whether there was any.
+
+    Returns
+    -------
+    index : ndarray of int
+        Position of the first largest finite value (0 where there is none).
+    found : ndarray of bool
+    """
+    finite = np.isfinite(values)
+    idx = np.argmax(np.where(finite, values, -np.inf), axis=-1)
+    return idx, finite.any(axis=-1)
+
+
+def snap(values: np.ndarray, grid: np.ndarray) -> np.ndarray:
+    """Nearest grid value of each value (ties to the smaller one); NaN stays NaN.
+
+    Parameters
+    ----------
+    values : array_like
+        Values to snap, e.g. defocus distances [m].
+    grid : array_like
+        Allowed values, increasing.
+
+    Returns
+    -------
+    ndarray of float, shape of ``values``
+    """
+    v = np.asarray(values, dtype=float)
+    g = np.asarray(grid, dtype=float)
+    idx = np.argmin(np.abs(np.nan_to_num(v, nan=0.0)[..., None] - g), axis=-1)
+    return np.where(np.isnan(v), np.nan, g[idx])
+
+
+def _best_gain(sweep: xr.Dataset, defocus: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Best finite Strehl over the gain, and that gain, at one defocus per seeing.
+
+    ``defocus`` (seeing,) must hold sweep grid values or NaN.
+    """
+    strehl = _strehl_array(sweep)
+    grid = np.asarray(sweep["defocus"].values, dtype=float)
+    gains = np.asarray(sweep["gain"].values, dtype=float)
+    d = np.asarray(defocus, dtype=float)
+    ok = np.isfinite(d)
+    j = np.argmin(np.abs(np.nan_to_num(d, nan=0.0)[:, None] - grid[None, :]), axis=1)
+    rows = strehl[np.arange(strehl.shape[0]), j]  # (seeing, gain)
+    k, found = _masked_argmax(rows)
+    found &= ok
+    best = np.where(found, rows[np.arange(rows.shape[0]), k], np.nan)
+    return best, np.where(found, gains[k], np.nan)
+
+
+def optimum(sweep: xr.Dataset) -> xr.Dataset:
+    """Best (defocus, gain) per seeing: the highest finite Strehl of the sweep.
+
+    Parameters
+    ----------
+    sweep : xarray.Dataset
+        With ``strehl`` (seeing, defocus, gain) and those coordinates.
+
+    Returns
+    -------
+    xarray.Dataset
+        ``l0`` [m], ``g0`` [1], ``strehl_optimum`` [1], all (seeing); NaN for a seeing
+        without any finite Strehl.
+    """
+    require(sweep, "sweep dataset", SWEEP_VARIABLES, ordered=False)
+    strehl = _strehl_array(sweep)
+    ns, nd, ng = strehl.shape
+    idx, found = _masked_argmax(strehl.reshape(ns, nd * ng))
+    defocus = np.asarray(sweep["defocus"].values, dtype=float)
+    gains = np.asarray(sweep["gain"].values, dtype=float)
+    best = strehl.reshape(ns, -1)[np.arange(ns), idx]
+    seeing = sweep["seeing"]
+    return xr.Dataset(
+        {
+            "l0": (
+                "seeing",
+                np.where(found, defocus[idx // ng], np.nan),
+                {"units": "m", "long_name": "optimal defocus distance l0 (best sweep Strehl)"},
+            ),
+            "g0": (
+                "seeing",
+                np.where(found, gains[idx % ng], np.nan),
+                {"units": "1", "long_name": "integrator gain at the optimum"},
+            ),
+            "strehl_optimum": (
+                "seeing",
+                np.where(found, best, np.nan),
+                {"units": "1", "long_name": "long-exposure Strehl at the optimum (l0, g0)"},
+            ),
+        },
+        coords={"seeing": ("seeing", seeing.values, dict(seeing.attrs) or dict(_SEEING))},
+    )
+
+
+def constant_defocus_curves(sweep: xr.Dataset, l0) -> xr.Dataset:
+    """Strehl vs seeing for a defocus held at the minimum, mean and maximum of ``l0``.
+
+    Parameters
+    ----------
+    sweep : xarray.Dataset
+        With ``strehl`` (seeing, defocus, gain).
+    l0 : array_like or xarray.DataArray, shape (seeing,)
+        Optimal defocus per seeing [m] (:func:`optimum`); NaN entries are ignored.
+
+    Returns
+    -------
+    xarray.Dataset
+        ``constant_defocus`` (policy) [m]: min / mean / max of the finite ``l0``, each
+        snapped to the nearest sweep defocus; ``strehl_constant`` (policy, seeing) [1]:
+        the best finite Strehl over the gain at that defocus; ``gain_constant``
+        (policy, seeing) [1]: that gain. Coordinate ``policy`` = minimum, mean, maximum.
+    """
+    require(sweep, "sweep dataset", SWEEP_VARIABLES, ordered=False)
+    values = np.asarray(l0, dtype=float)
+    if values.shape != (sweep.sizes["seeing"],):
+        raise ValueError(f"l0 must have one value per seeing, got shape {values.shape}")
+    finite = values[np.isfinite(values)]
+    if finite.size == 0:
+        raise ValueError("l0 has no finite value: no constant defocus to hold")
+    targets = np.array([finite.min(), finite.mean(), finite.max()])
+    held = snap(targets, sweep["defocus"].values)
+    ns = sweep.sizes["seeing"]
+    strehl = np.empty((len(POLICIES), ns))
+    gain = np.empty((len(POLICIES), ns))
+    for p, d in enumerate(held):
+        strehl[p], gain[p] = _best_gain(sweep, np.full(ns, d))
+    seeing = sweep["seeing"]
+    return xr.Dataset(
+        {
+            "constant_defocus": (
+                "policy",
+                held,
+                {
+                    "units": "m",
+                    "long_name": "defocus held constant: min / mean / max of l0, snapped to "
+                    "the sweep grid",
+                },
+            ),
+            "strehl_constant": (
+                ("policy", "seeing"),
+                strehl,
+                {
+                    "units": "1",
+                    "long_name": "long-exposure Strehl at the constant defocus, gain "
+                    "re-optimised per seeing",
+                },
+            ),
+            "gain_constant": (
+                ("policy", "seeing"),
+                gain,
+                {"units": "1", "long_name": "best gain at the constant defocus"},
+            ),
+        },
+        coords={
+            "policy": (
+                "policy",
+                np.array(POLICIES, dtype=object),  # variable-length strings in Zarr v3
+                {"units": "1", "long_name": "constant-defocus policy (statistic of l0)"},
+            ),
+            "seeing": ("seeing", seeing.values, dict(seeing.attrs) or dict(_SEEING)),
+        },
+    )
+
+
+def eq4_abscissa(
+    theta50_rad,
+    lambda_i: float,
+    lambda_s: float,
+    focal_length: float,
+    n_sub: int,
+    diameter: float,
+):
+    """Abscissa of the paper's Eq. 4: ``l0 = k2 * x``.
+
+    ``x = (lambda_I / lambda_S)^(1/5) * f^2 sqrt(N) / D * theta50(lambda_I)``.
+
+    Parameters
+    ----------
+    theta50_rad : float or array_like
+        Long-exposure 50 % energy diameter at the imaging wavelength [rad].
+    lambda_i, lambda_s : float
+        Imaging and sensing wavelengths [m].
+    focal_length : float
+        Telescope focal length f [m] (f/60 beam: 60 D).
+    n_sub : int
+        Number of sub-apertures N.
+    diameter : float
+        Pupil diameter D [m].
+
+    Returns
+    -------
+    float or ndarray
+        x [m] (a defocus distance when multiplied by the dimensionless k2).
+    """
+    theta = np.asarray(theta50_rad, dtype=float)
+    factor = (lambda_i / lambda_s) ** 0.2 * focal_length**2 * np.sqrt(n_sub) / diameter
+    out = factor * theta
+    return float(out) if out.ndim == 0 else out
+
+
+def fit_through_origin(x, y) -> tuple[float, float]:
+    """Least-squares slope of ``y = k x`` and its standard error.
+
+    ``k = sum(x y) / sum(x^2)``; with residuals ``r = y - k x`` over the ``n`` points,
+    ``s^2 = sum(r^2) / (n - 1)`` (one fitted parameter) and the standard error is
+    ``s / sqrt(sum(x^2))``. Pairs where x or y is not finite are left out.
+
+    Parameters
+    ----------
+    x, y : array_like, same shape
+
+    Returns
+    -------
+    slope, standard_error : float
+
+    Raises
+    ------
+    ValueError
+        With fewer than two finite pairs, or if all x are zero.
+    """
+    xa = np.asarray(x, dtype=float).ravel()
+    ya = np.asarray(y, dtype=float).ravel()
+    if xa.shape != ya.shape:
+        raise ValueError(f"x and y differ in size: {xa.size} and {ya.size}")
+    ok = np.isfinite(xa) & np.isfinite(ya)
+    xa, ya = xa[ok], ya[ok]
+    if xa.size < 2:
+        raise ValueError(f"a fit through the origin needs at least 2 finite points, got {xa.size}")
+    sxx = float(np.dot(xa, xa))
+    if sxx == 0.0:
+        raise ValueError("all x are zero: the slope is undefined")
+    slope = float(np.dot(xa, ya)) / sxx
+    resid = ya - slope * xa
+    s2 = float(np.dot(resid, resid)) / (xa.size - 1)
+    return slope, float(np.sqrt(s2 / sxx))
+
+
+def _check_same_seeing(sweep, longexposure, sweep_path, longexposure_path) -> None:
+    a = np.asarray(sweep["seeing"].values, dtype=float)
+    b = np.asarray(longexposure["seeing"].values, dtype=float)
+    if a.shape != b.shape or not np.allclose(a, b, rtol=0, atol=1e-9):
+        raise ValueError(
+            f"{longexposure_path}: seeing coordinate {b.tolist()} differs from that of "
+            f"{sweep_path} {a.tolist()}"
+        )
+
+
+def make_fits_dataset(
+    sweep: xr.Dataset,
+    longexposure: xr.Dataset,
+    cfg: dict,
+    sweep_path: str | os.PathLike = "sweep dataset",
+    longexposure_path: str | os.PathLike = "long-exposure dataset",
+) -> xr.Dataset:
+    """The Sec. 3 fits: optimum, constant-defocus curves, k2 and the Eq. 4 defocus.
+
+    Parameters
+    ----------
+    sweep : xarray.Dataset
+        ``results/sweep.zarr``: ``strehl`` (seeing, defocus, gain).
+    longexposure : xarray.Dataset
+        ``results/longexposure.zarr``: ``theta50`` (seeing) [arcsec], same seeing values.
+    cfg : dict
+        Validated configuration: ``telescope`` (f = focal_ratio x diameter_m, D),
+        ``wfs.rings`` (N = their sum), ``wfs.wavelength_m``, ``loop.science_wavelength_m``.
+    sweep_path, longexposure_path : str or path-like
+        Names of the inputs in error messages.
+
+    Returns
+    -------
+    xarray.Dataset
+        ``l0``, ``g0``, ``strehl_optimum`` (seeing); ``constant_defocus`` (policy),
+        ``strehl_constant``, ``gain_constant`` (policy, seeing); ``theta50`` (seeing)
+        [arcsec], ``eq4_abscissa`` (seeing) [m]; ``in_fit`` (seeing) bool; scalars ``k2``
+        and ``k2_uncertainty``; ``defocus_eq4_unsnapped`` = k2 x abscissa, ``defocus_eq4``
+        (snapped to the sweep grid), ``strehl_eq4`` and ``gain_eq4`` (seeing).
+
+    Raises
+    ------
+    ValueError
+        For a malformed input (missing variable, wrong dims, different seeing values), or
+        fewer than two seeing values with a finite optimum.
+    """
+    require(sweep, sweep_path, SWEEP_VARIABLES, ordered=False)
+    require(longexposure, longexposure_path, LONGEXPOSURE_VARIABLES, ordered=False)
+    _check_same_seeing(sweep, longexposure, sweep_path, longexposure_path)
+
+    tel = cfg["telescope"]
+    diameter = float(tel["diameter_m"])
+    focal_length = float(tel["focal_ratio"]) * diameter
+    n_sub = int(sum(int(k) for k in cfg["wfs"]["rings"]))
+    lam_i = float(cfg["loop"]["science_wavelength_m"])
+    lam_s = float(cfg["wfs"]["wavelength_m"])
+
+    opt = optimum(sweep)
+    l0 = opt["l0"].values
+    theta50 = np.asarray(longexposure["theta50"].values, dtype=float)  # arcsec
+    x = eq4_abscissa(theta50 * ARCSEC, lam_i, lam_s, focal_length, n_sub, diameter)
+    in_fit = np.isfinite(x) & np.isfinite(l0)
+    if in_fit.sum() < 2:
+        raise ValueError(
+            f"{sweep_path}: only {int(in_fit.sum())} seeing value(s) have a finite Strehl "
+            "optimum and theta50; the k2 fit needs at least 2 (is the sweep finished?)"
+        )
+    k2, k2_err = fit_through_origin(x[in_fit], l0[in_fit])
+    curves = constant_defocus_curves(sweep, l0)
+    grid = np.asarray(sweep["defocus"].values, dtype=float)
+    l_eq4 = k2 * x
+    d_eq4 = snap(l_eq4, grid)
+    s_eq4, g_eq4 = _best_gain(sweep, d_eq4)
+
+    def var(dims, data, units, long_name):
+        return (dims, data, {"units": units, "long_name": long_name})
+
+    ds = opt.assign(
+        theta50=var("seeing", theta50, "arcsec", "long-exposure 50 % energy diameter at lambda_I"),
+        eq4_abscissa=var(
+            "seeing",
+            x,
+            "m",
+            "Eq. 4 abscissa (lambda_I/lambda_S)^(1/5) f^2 sqrt(N) / D * theta50",
+        ),
+        in_fit=var("seeing", in_fit, "1", "point (eq4_abscissa, l0) used in the k2 fit"),
+        k2=var((), k2, "1", "Eq. 4 coefficient k2: least-squares slope of l0 vs eq4_abscissa"),
+        k2_uncertainty=var(
+            (), k2_err, "1", "standard error of k2 (residual scatter, n - 1 degrees of freedom)"
+        ),
+        defocus_eq4_unsnapped=var(
+            "seeing", l_eq4, "m", "defocus prescribed by Eq. 4, k2 x abscissa"
+        ),
+        defocus_eq4=var(
+            "seeing", d_eq4, "m", "defocus prescribed by Eq. 4, snapped to the sweep grid"
+        ),
+        strehl_eq4=var(
+            "seeing", s_eq4, "1", "long-exposure Strehl at the Eq. 4 defocus, best gain"
+        ),
+        gain_eq4=var("seeing", g_eq4, "1", "best gain at the Eq. 4 defocus"),
+    )
+    ds = ds.merge(curves)
+    ds.attrs.update(
+        {
+            "title": "curvao Sec. 3 fits: optimum defocus and gain, constant-defocus curves, "
+            "k2 (Eq. 4)",
+            "focal_length_m": focal_length,
+            "n_subapertures": n_sub,
+            "diameter_m": diameter,
+            "science_wavelength_m": lam_i,
+            "sensing_wavelength_m": lam_s,
+            "fit_points": int(in_fit.sum()),
+            "k2": k2,
+            "k2_uncertainty": k2_err,
+        }
+    )
+    return ds

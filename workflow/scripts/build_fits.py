@@ -1,0 +1,36 @@
+"""Snakemake script of rule ``fits``: optimum, constant-defocus curves and k2 (Eq. 4)."""
+
+import os
+
+if __name__ == "__main__":
+    smk = snakemake  # noqa: F821 (injected by Snakemake)
+    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ[var] = str(smk.threads)  # before NumPy is imported
+
+    import logging
+
+    from curvao import store
+    from curvao.fits import make_fits_dataset
+
+    logging.basicConfig(filename=smk.log[0], level=logging.INFO, format="%(asctime)s %(message)s")
+    logging.captureWarnings(True)
+    log = logging.getLogger("curvao")
+
+    sweep = store.open_store(smk.input.sweep).load()
+    longexposure = store.open_store(smk.input.longexposure).load()
+    ds = make_fits_dataset(
+        sweep,
+        longexposure,
+        smk.config,
+        sweep_path=smk.input.sweep,
+        longexposure_path=smk.input.longexposure,
+    )
+    ds.attrs.update(store.provenance(smk.config, "fits"))
+    store.write_store(ds, smk.output[0])
+    log.info(
+        "k2 = %.4f +- %.4f from %d points; wrote %s",
+        ds.attrs["k2"],
+        ds.attrs["k2_uncertainty"],
+        ds.attrs["fit_points"],
+        smk.output[0],
+    )

@@ -1,0 +1,29 @@
+"""Snakemake script of rule ``longexposure``: long-exposure images and theta50 per seeing."""
+
+import os
+
+if __name__ == "__main__":
+    smk = snakemake  # noqa: F821 (injected by Snakemake)
+    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ[var] = str(smk.threads)  # before NumPy is imported
+
+    import logging
+    import time
+
+    from curvao import store
+    from curvao.longexposure import load_system, make_longexposure_dataset
+
+    logging.basicConfig(filename=smk.log[0], level=logging.INFO, format="%(asctime)s %(message)s")
+    logging.captureWarnings(True)
+    log = logging.getLogger("curvao")
+
+    start = time.perf_counter()
+    system = load_system(smk.input.system, smk.config)
+
+    def progress(i: int, count: int, seeing: float) -> None:
+        log.info("seeing %.3f arcsec done (%d/%d)", seeing, i + 1, count)
+
+    ds = make_longexposure_dataset(system, smk.config, progress=progress)
+    ds.attrs.update(store.provenance(smk.config, "longexposure"))
+    store.write_store(ds, smk.output[0])
+    log.info("wrote %s in %.1f s", smk.output[0], time.perf_counter() - start)
