@@ -41,9 +41,15 @@ include: "workflow/rules/sweep.smk"
 include: "workflow/rules/longexposure.smk"
 include: "workflow/rules/fits.smk"
 include: "workflow/rules/figures.smk"
+include: "workflow/rules/adaptive.smk"
 
 
 rule all:
     input:
         "results/bank.zarr",
+        "results/sweep.zarr",
+        "results/longexposure.zarr",
+        "results/fits.zarr",
+        "results/figures/fig2.png",
+        "results/figures/fig2.pdf",
     default_target: True

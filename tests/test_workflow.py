@@ -1,6 +1,7 @@
 """Rule-level test of the pipeline: run Snakemake on config/test.yaml in a scratch directory.
 
-This is the guard of the system and bank stages: it runs in the default test run (no marker
+This is the guard of the pipeline's stages (system, bank, sweep, long exposure, fits,
+Fig. 2): it runs in the default test run (no marker
 deselects it). It checks the data products a user opens with ``xarray.open_zarr``: variables,
 dimensions, physical coordinates, ``units``/``long_name`` attributes and provenance; that an
 invalid configuration stops Snakemake before any job; and that a second run has nothing to do.
@@ -16,7 +17,7 @@ import numpy as np
 import pytest
 import xarray as xr
 
-from curvao.config import config_hash, defocus_label, defocus_values, load_config
+from curvao.config import config_hash, defocus_label, defocus_values, load_config, sweep_axes
 
 REPO = Path(__file__).resolve().parents[1]
 TEST_CONFIG = REPO / "config" / "test.yaml"
@@ -86,6 +87,49 @@ def test_bank_store(run_dir, cfg):
     system = xr.open_zarr(run_dir / "results" / "system.zarr", consolidated=True)
     assert ds.sizes["actuator"] == system.sizes["actuator"]
     _check_conventions(ds, cfg)
+
+
+def test_sweep_store(run_dir, cfg):
+    ds = xr.open_zarr(run_dir / "results" / "sweep.zarr", consolidated=True)
+    seeing, defocus, gain = sweep_axes(cfg)
+    for name in ("strehl", "residual_rms", "turbulence_rms", "dm_phase_variance", "diverged"):
+        assert ds[name].dims == ("seeing", "defocus", "gain"), name
+    np.testing.assert_allclose(ds["seeing"].values, seeing)
+    np.testing.assert_allclose(ds["defocus"].values, defocus)
+    np.testing.assert_allclose(ds["gain"].values, gain)
+    assert ds["seeing"].attrs["units"] == "arcsec" and ds["defocus"].attrs["units"] == "m"
+    assert bool(ds["done"].all())
+    strehl = ds["strehl"].values
+    assert np.all(np.isfinite(strehl)) and np.all((strehl > 0) & (strehl <= 1))
+    assert ds.attrs["stage"] == "sweep"
+    _check_conventions(ds, cfg)
+    assert (run_dir / "logs" / "sweep.log").is_file()
+
+
+def test_longexposure_and_fits_stores(run_dir, cfg):
+    le = xr.open_zarr(run_dir / "results" / "longexposure.zarr", consolidated=True)
+    assert le["theta50"].dims == ("seeing",) and le["theta50"].attrs["units"] == "arcsec"
+    assert le["image"].dims[0] == "seeing"
+    assert np.all(np.diff(le["theta50"].values) > 0)  # worse seeing, wider image
+    _check_conventions(le, cfg)
+    fits = xr.open_zarr(run_dir / "results" / "fits.zarr", consolidated=True)
+    for name in ("l0", "g0", "strehl_optimum", "eq4_abscissa", "defocus_eq4", "strehl_eq4"):
+        assert fits[name].dims == ("seeing",), name
+    assert fits["strehl_constant"].dims == ("policy", "seeing")
+    assert np.isfinite(float(fits["k2"])) and float(fits["k2"]) > 0
+    sweep = xr.open_zarr(run_dir / "results" / "sweep.zarr", consolidated=True)
+    # the optimum is the sweep's maximum over defocus and gain
+    np.testing.assert_allclose(
+        fits["strehl_optimum"].values, sweep["strehl"].max(["defocus", "gain"]).values
+    )
+    _check_conventions(fits, cfg)
+
+
+def test_figure_2_files(run_dir):
+    png = run_dir / "results" / "figures" / "fig2.png"
+    pdf = run_dir / "results" / "figures" / "fig2.pdf"
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert pdf.read_bytes()[:5] == b"%PDF-"
 
 
 def test_bank_entries_and_logs(run_dir, cfg):
