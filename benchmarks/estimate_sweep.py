@@ -1,0 +1,96 @@
+"""Estimate the wall time of a configuration's Sec. 3 sweep from measured loop speeds.
+
+Usage::
+
+    python benchmarks/estimate_sweep.py [--config config/config.yaml ...] [--iterations 300]
+        [--workers 2]
+
+For every defocus of the sweep it times ``--iterations`` closed-loop iterations (one
+core, 0.8" seeing, photon noise as configured) on the automatic Fresnel grid, then
+multiplies by the number of loops and iterations the sweep runs at that defocus and
+divides by the number of workers. Diverged loops stopped early make the real run
+somewhat faster; loops that diverge without being stopped would make it slower.
+"""
+
+from __future__ import annotations
+
+import os
+
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ[_var] = "1"
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+from curvao.bank import make_bank_entry
+from curvao.config import load_config, sweep_axes
+from curvao.simulate import run_loop
+from curvao.system import System, make_system_dataset
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--config", action="append", help="config files (default: config.yaml)")
+    p.add_argument("--iterations", type=int, default=300)
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--json", help="also write the result to this file")
+    args = p.parse_args()
+    cfg = load_config(*(args.config or [REPO / "config" / "config.yaml"]))
+    system = System.from_dataset(make_system_dataset(cfg), cfg)
+    seeing, defocus, gains = sweep_axes(cfg)
+    n_it = int(cfg["loop"]["iterations"])
+    rows = []
+    total = 0.0
+    for d in defocus:
+        d = float(d)
+        cmat = make_bank_entry(system, cfg, d)["command_matrix"].values
+        sensor = system.sensor(d)
+        run_loop(system, cmat, 0.8, d, 0.5, iterations=20, sensor=sensor, keep_voltages=False)
+        t0 = time.perf_counter()
+        run_loop(
+            system,
+            cmat,
+            0.8,
+            d,
+            0.5,
+            iterations=args.iterations,
+            sensor=sensor,
+            keep_voltages=False,
+        )
+        per_it = (time.perf_counter() - t0) / args.iterations
+        core_s = per_it * n_it * seeing.size * gains.size
+        total += core_s
+        rows.append(
+            {
+                "defocus_m": d,
+                "grid": sensor.n,
+                "iter_per_s": 1 / per_it,
+                "core_hours": core_s / 3600,
+            }
+        )
+        print(
+            f"l = {d:.2f} m  grid {sensor.n:4d} px  {1 / per_it:6.1f} it/s  "
+            f"{core_s / 3600:6.2f} core-h",
+            flush=True,
+        )
+    out = {
+        "loops": int(seeing.size * defocus.size * gains.size),
+        "iterations_per_loop": n_it,
+        "core_hours": total / 3600,
+        "workers": args.workers,
+        "wall_hours": total / 3600 / args.workers,
+        "per_defocus": rows,
+    }
+    print(json.dumps({k: v for k, v in out.items() if k != "per_defocus"}))
+    if args.json:
+        Path(args.json).write_text(json.dumps(out, indent=2) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
