@@ -219,23 +219,29 @@ class CurvatureSensor:
         batch = phase.shape[:-1]
         flat = phase.reshape(-1, phase.shape[-1])
         out = np.empty((flat.shape[0], 2, self.n_sub))
+        # One field at a time: batched FFTs of several fields were measured 40 % slower
+        # per field (a 400^2 batch of 10 falls out of cache; one field's work arrays fit).
+        for k, ph in enumerate(flat):
+            self._one(ph, out[k])
+        return out.reshape(*batch, 2, self.n_sub)
+
+    def _one(self, ph: np.ndarray, out: np.ndarray) -> None:
+        """Both planes of one field, on preallocated work arrays."""
         n, o, b = self.n, self.box_offset, self.box_size
         field, pupil_values, both, conj_transfer = self._workspace
         re_im = pupil_values.view(np.float32).reshape(-1, 2)
-        for k, ph in enumerate(flat):
-            # exp(i phi) via cos/sin into the real/imaginary parts: ~10x faster than np.exp
-            np.cos(ph, out=re_im[:, 0])
-            np.sin(ph, out=re_im[:, 1])
-            field[self.pupil_index] = pupil_values
-            spec = sfft.fft2(field.reshape(n, n), workers=1)
-            np.multiply(spec, self.transfer, out=both[0])
-            np.multiply(spec, conj_transfer, out=both[1])
-            planes = sfft.ifft2(both, workers=1, overwrite_x=True)
-            box = planes[:, o : o + b, o : o + b]
-            inten = (box.real**2 + box.imag**2).reshape(2, -1)
-            out[k, 0] = self.collector @ inten[0]
-            out[k, 1] = self.collector @ inten[1]
-        return out.reshape(*batch, 2, self.n_sub)
+        # exp(i phi) via cos/sin into the real/imaginary parts: ~10x faster than np.exp
+        np.cos(ph, out=re_im[:, 0])
+        np.sin(ph, out=re_im[:, 1])
+        field[self.pupil_index] = pupil_values
+        spec = sfft.fft2(field.reshape(n, n), workers=1)
+        np.multiply(spec, self.transfer, out=both[0])
+        np.multiply(spec, conj_transfer, out=both[1])
+        planes = sfft.ifft2(both, workers=1, overwrite_x=True)
+        box = planes[:, o : o + b, o : o + b]
+        inten = (box.real**2 + box.imag**2).reshape(2, -1)
+        out[0] = self.collector @ inten[0]
+        out[1] = self.collector @ inten[1]
 
     def signal(self, phase: np.ndarray) -> np.ndarray:
         """Noise-free curvature signal ``(I+ - I-) / (I+ + I-)`` per sub-aperture.
