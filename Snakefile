@@ -31,7 +31,7 @@ except ConfigError as err:
 
 # Each rule takes the hash of the configuration sections its stage depends on as a
 # parameter, so Snakemake reruns exactly the stages whose inputs changed.
-HASH = {stage: stage_hash(config, stage) for stage in ("system", "calibration", "bank", "sweep", "longexposure", "fits")}
+HASH = {stage: stage_hash(config, stage) for stage in ("system", "calibration", "bank", "sweep", "longexposure", "fits", "k3", "adaptive")}
 DEFOCUS_LABELS = [defocus_label(value) for value in defocus_values(config)]
 
 

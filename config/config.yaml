@@ -70,3 +70,62 @@ sweep:                         # Sec. 3: every (seeing, defocus, gain) is one cl
                                #   open-loop rms times this (our criterion; the paper gives none)
   abort_ratio: 10.0            # stop a loop whose residual rms stays above 10x the open-loop rms for
                                #   10 iterations (diverged, Strehl ~0 from then on); null: never
+
+adaptive:                      # Sec. 4: the defocus adjusted during the loop (k3, Figs. 3-6)
+  rate_hz: 200.0               # Table 1 (Sec. 4): 200 Hz; the wind moves 2 m/s / 200 Hz = 0.28 px per frame
+  screen_pixels: [256, 4352]   # Table 1 (Sec. 4) gives 4096 x 256; a 70 s run moves the 237 px window by
+                               #   3898 px, so it needs 4136 columns, and the subharmonic screen is not
+                               #   periodic (curvao.turbulence): 4352 = 17 x 256 (square FFT cells), our
+                               #   choice. Generated in this stage with rng([seed, 1]), separate from the
+                               #   Sec. 3 screen (rng([seed, 0])); the loops start at column 0
+  iterations_per_seeing: 1000  # Sec. 4: the screen is rescaled to the next seeing every 5 s = 1000 iterations
+  controller:                  # Sec. 4: the in-loop defocus adjustment (curvao.adaptive.DefocusController)
+    start: 300                 # Sec. 4: first adjustment before iteration 300
+    period: 4                  # Sec. 4: then every 4th iteration
+    window: 100                # Sec. 4: mirror-phase variance averaged over the last 100 iterations (0.5 s)
+    bounds_m: [0.1, 3.0]       # Sec. 4: the defocus is snapped to the bank within 0.1 .. 3.0 m
+  k3:                          # Sec. 4: calibration of Eq. 5, one loop per seeing of the sweep at (l0, g0)
+    iterations: 500            # Sec. 4: 500 iterations per seeing
+    start: 300                 # Sec. 4: estimates from iteration 300 on (200 realisations per seeing)
+    window: 100                # Sec. 4: each over the last 100 iterations
+  scenarios:                   # Sec. 4 runs; each is run with the defocus adjusted and held at its initial
+                               #   value. Keys: sequence (rising | random | file) with its parameters,
+                               #   steps (seeing values, one per iterations_per_seeing), initial_seeing_arcsec
+                               #   (seeing of the long-exposure image that sets the initial defocus by Eq. 4;
+                               #   it replaces the first step; null: the first step's seeing), magnitudes
+                               #   (one run pair per star magnitude), figure (paper figure drawn from it, or null)
+    rising:                    # Fig. 4: seeing rising from 0.2" (see curvao.seeing for the 0.2-1.4" choice)
+      sequence: rising
+      start_arcsec: 0.2        # Fig. 4 / Sec. 4 text: from 0.2"
+      stop_arcsec: 1.4         # Sec. 4 text and Table 1: to 1.4" (the caption's 0.05" steps reach 0.85")
+      steps: 14                # 70 s / 5 s
+      initial_seeing_arcsec: 0.2  # Fig. 4: long-exposure image at 0.2"
+      magnitudes: [5.0]        # Table 1
+      figure: 4
+    random:                    # Fig. 5: seeing drawn at random in 0.1 .. 1.8" every 5 s
+      sequence: random
+      low_arcsec: 0.1          # Table 1 (Sec. 4): [0.1", 1.8"]
+      high_arcsec: 1.8
+      steps: 14                # 70 s / 5 s
+      seed_offset: 0           # draws from rng([seed, 2, seed_offset]) (our choice)
+      initial_seeing_arcsec: 0.15  # Fig. 5: long-exposure image at 0.15"
+      magnitudes: [5.0]        # Table 1
+      figure: 5
+    faint:                     # Fig. 6: random seeing, initial defocus set at 1.6", magnitudes 5, 9, 11
+      sequence: random
+      low_arcsec: 0.1          # Fig. 6 caption: between 0.1" and 1.8"
+      high_arcsec: 1.8
+      steps: 14                # 70 s / 5 s
+      seed_offset: 0           # the same draws as Fig. 5 (our choice): only the first step differs
+      initial_seeing_arcsec: 1.6  # Fig. 6: defocus determined when the seeing is 1.6"
+      magnitudes: [5.0, 9.0, 11.0]  # Fig. 6: black, magenta, blue
+      figure: 6
+    # recorded:                # a recorded seeing file (no recording ships with curvao), e.g.:
+    #   sequence: file
+    #   path: data/dimm.dat    # relative to the directory Snakemake runs in, or absolute
+    #   format: auto           # auto | mkwc | csv (curvao.seeing.read_seeing_file)
+    #   mode: index            # index: sample k -> step k; time: 1:1 replay (curvao.seeing.resample_to_steps)
+    #   steps: 14
+    #   initial_seeing_arcsec: null
+    #   magnitudes: [5.0]
+    #   figure: null

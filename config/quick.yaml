@@ -18,3 +18,12 @@ sweep:
   seeing_arcsec: {start: 0.2, stop: 1.4, num: 7}   # 0.2, 0.4, ..., 1.4"
   defocus_m: {start: 0.2, stop: 1.8, step: 0.2}
   gain: {start: 0.3, stop: 0.9, step: 0.3}
+
+# Sec. 4: 6 seeing steps of 500 iterations (15 s at 200 Hz) instead of 14 of 1000 (70 s):
+# 5 run pairs x 3000 iterations plus 7 k3 loops: about 5 minutes on 2 cores.
+adaptive:
+  iterations_per_seeing: 500   # 2.5 s per seeing step instead of 5 s
+  scenarios:
+    rising: {steps: 6}         # 0.2, 0.44, ..., 1.4"
+    random: {steps: 6}
+    faint: {steps: 6}

@@ -30,3 +30,13 @@ sweep:
   seeing_arcsec: {start: 0.4, stop: 1.0, num: 2}
   defocus_m: {start: 0.5, stop: 1.0, step: 0.5}
   gain: {start: 0.3, stop: 0.6, step: 0.3}
+
+adaptive:
+  screen_pixels: [64, 256]     # rows >= influence_pixels; columns for 120 frames of 0.06 px
+  iterations_per_seeing: 40
+  controller: {start: 30, period: 4, window: 20, bounds_m: [0.1, 3.0]}
+  k3: {iterations: 60, start: 40, window: 20}
+  scenarios:
+    rising: {steps: 3, start_arcsec: 0.4, stop_arcsec: 1.0, initial_seeing_arcsec: 0.4}
+    random: {steps: 3}
+    faint: {steps: 3, magnitudes: [5.0, 11.0]}

@@ -1,1 +1,144 @@
-# Stage: adaptive (Sec. 4), filled by its owner.
+# Stage: Sec. 4, the defocus adjusted during the loop.
+#   k3:       Eq. 5 calibrated from the mirror-phase variance of loops at the Sec. 3 optimum
+#             (needs fits.zarr: fits -> k3 -> adaptive), results/k3.zarr
+#   adaptive: every scenario of adaptive.scenarios with the defocus adjusted and held,
+#             results/adaptive.zarr
+#   fig3-fig6 the paper's Figures 3-6, drawn from adaptive.zarr only (which records k3)
+# ADAPTIVE_FIGURES lists the figures the configured scenarios provide (Fig. 3 always; Fig. N
+# when a scenario has `figure: N`), for rule all.
+
+from curvao.scenarios import check_adaptive_config
+
+# Cross-checks of the adaptive section (scenario names and kinds, windows, screen length)
+# before any job runs, like the schema checks of the Snakefile.
+try:
+    check_adaptive_config(config)
+except ConfigError as err:
+    raise WorkflowError(f"invalid curvao configuration: {err}") from None
+
+
+ADAPTIVE_FIGURES = ["results/figures/fig3.png"] + [
+    f"results/figures/fig{n}.png"
+    for n in sorted(
+        {spec["figure"] for spec in config["adaptive"]["scenarios"].values()} - {None}
+    )
+]
+
+
+def adaptive_seeing_files(wildcards=None):
+    """Recorded seeing files of the scenarios (relative to the working directory)."""
+    return [
+        spec["path"]
+        for spec in config["adaptive"]["scenarios"].values()
+        if spec["sequence"] == "file"
+    ]
+
+
+rule k3:
+    input:
+        system="results/system.zarr",
+        bank="results/bank.zarr",
+        fits="results/fits.zarr",
+    output:
+        directory("results/k3.zarr"),
+    params:
+        config_hash=HASH["k3"],
+    log:
+        "logs/k3.log",
+    threads: workflow.cores
+    script:
+        "../scripts/build_k3.py"
+
+
+rule adaptive:
+    input:
+        system="results/system.zarr",
+        bank="results/bank.zarr",
+        fits="results/fits.zarr",
+        k3="results/k3.zarr",
+        seeing_files=adaptive_seeing_files,
+    output:
+        directory("results/adaptive.zarr"),
+    params:
+        config_hash=HASH["adaptive"],
+    log:
+        "logs/adaptive.log",
+    threads: workflow.cores
+    script:
+        "../scripts/run_adaptive.py"
+
+
+rule fig3:
+    input:
+        adaptive="results/adaptive.zarr",
+    output:
+        png=report(
+            "results/figures/fig3.png",
+            caption="../report/fig3.rst",
+            category="Section 4",
+        ),
+        pdf="results/figures/fig3.pdf",
+    params:
+        figure=3,
+    log:
+        "logs/figures/fig3.log",
+    threads: 1
+    script:
+        "../scripts/plot_adaptive.py"
+
+
+rule fig4:
+    input:
+        adaptive="results/adaptive.zarr",
+    output:
+        png=report(
+            "results/figures/fig4.png",
+            caption="../report/fig4.rst",
+            category="Section 4",
+        ),
+        pdf="results/figures/fig4.pdf",
+    params:
+        figure=4,
+    log:
+        "logs/figures/fig4.log",
+    threads: 1
+    script:
+        "../scripts/plot_adaptive.py"
+
+
+rule fig5:
+    input:
+        adaptive="results/adaptive.zarr",
+    output:
+        png=report(
+            "results/figures/fig5.png",
+            caption="../report/fig5.rst",
+            category="Section 4",
+        ),
+        pdf="results/figures/fig5.pdf",
+    params:
+        figure=5,
+    log:
+        "logs/figures/fig5.log",
+    threads: 1
+    script:
+        "../scripts/plot_adaptive.py"
+
+
+rule fig6:
+    input:
+        adaptive="results/adaptive.zarr",
+    output:
+        png=report(
+            "results/figures/fig6.png",
+            caption="../report/fig6.rst",
+            category="Section 4",
+        ),
+        pdf="results/figures/fig6.pdf",
+    params:
+        figure=6,
+    log:
+        "logs/figures/fig6.log",
+    threads: 1
+    script:
+        "../scripts/plot_adaptive.py"

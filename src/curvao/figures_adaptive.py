@@ -1,0 +1,280 @@
+"""The paper's Sec. 4 figures (3 to 6), drawn from ``results/adaptive.zarr`` only.
+
+Like :mod:`curvao.figures`, every function builds a :class:`matplotlib.figure.Figure` on
+the Agg canvas without :mod:`matplotlib.pyplot` and is pure (dataset in, figure out);
+:func:`curvao.figures.save_figure` writes the files.
+
+* :func:`plot_fig3`: the seeing sequences the scenarios used, and the recorded seeing
+  file(s) next to them when a scenario replays one (the paper's Fig. 3 shows DIMM and
+  MASS recordings; no recording ships with curvao).
+* :func:`plot_scenario_figure`: Figs. 4-6 for the scenario(s) whose ``figure``
+  coordinate is 4, 5 or 6. Left: running-average Strehl at the imaging wavelength with
+  the defocus adjusted (solid) and held at its initial value (dotted), seeing / 2 as
+  circles. Right: the defocus in use, seeing as circles. One colour per star magnitude
+  (Fig. 6: 5 black, 9 magenta, 11 blue, as in the paper). The paper's Fig. 6 has only
+  the left panel; the right one is added to show what the controller did.
+
+Units: seeing in arcsec at 0.5 um, defocus in m, time in s, as in the store.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+
+import numpy as np
+import xarray as xr
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
+
+from .figures import format_plus_minus
+
+__all__ = [
+    "ADAPTIVE_VARIABLES",
+    "MAGNITUDE_COLOURS",
+    "description",
+    "plot_fig3",
+    "plot_scenario_figure",
+]
+
+#: Variables of ``adaptive.zarr`` the figures need.
+ADAPTIVE_VARIABLES = (
+    "seeing",
+    "seeing_step",
+    "defocus",
+    "strehl_running",
+    "strehl_final",
+    "initial_defocus",
+    "gain",
+    "iterations",
+)
+
+#: Line colour per star magnitude (paper Fig. 6); other magnitudes take the tab10 cycle.
+MAGNITUDE_COLOURS: dict[float, str] = {5.0: "black", 9.0: "magenta", 11.0: "blue"}
+_CYCLE = ("tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown", "tab:cyan")
+_PAPER_TITLES = {
+    4: "seeing rising during the run",
+    5: "seeing changing at random",
+    6: "random seeing, star magnitudes",
+}
+_CIRCLE = {"marker": "o", "markersize": 3.5, "fillstyle": "none", "linestyle": "none", "lw": 0.6}
+
+
+def _require(ds: xr.Dataset, names: Iterable[str], what: str) -> None:
+    missing = [name for name in names if name not in ds.variables]
+    if missing:
+        raise ValueError(
+            f"{what} lacks variable(s) {missing} (has: {sorted(str(v) for v in ds.variables)})"
+        )
+
+
+def _colour(magnitude: float, k: int) -> str:
+    return MAGNITUDE_COLOURS.get(float(magnitude), _CYCLE[k % len(_CYCLE)])
+
+
+def _step_seconds(ds: xr.Dataset) -> float:
+    return float(ds.attrs["iterations_per_seeing"]) / float(ds.attrs["rate_hz"])
+
+
+def description(ds: xr.Dataset, name: str = "adaptive.zarr") -> str:
+    """Provenance line of a store for the figure metadata."""
+    a = ds.attrs
+    return (
+        f"{name}: curvao {a.get('curvao_version')}, config_hash {a.get('config_hash')}, "
+        f"stage_hash {a.get('stage_hash')}, seed {a.get('seed')}, created {a.get('created_utc')}"
+    )
+
+
+def plot_fig3(ds: xr.Dataset) -> Figure:
+    """Figure 3: the seeing sequences of the scenarios (and recorded files, if any).
+
+    Left: the seeing of every step against time, one line per configured scenario
+    (``base_scenario``; magnitudes of one scenario share the sequence). Right, only
+    when the store holds recordings (``recording_time``, ``recording_seeing``): each
+    recorded file's samples against time since its first sample, in minutes.
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        ``results/adaptive.zarr``.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    _require(ds, ("seeing_step", "base_scenario"), "adaptive store")
+    has_rec = "recording_seeing" in ds.variables and ds.sizes.get("recording", 0) > 0
+    fig = Figure(figsize=(10.0 if has_rec else 6.4, 4.4), layout="constrained")
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(1, 2 if has_rec else 1, squeeze=False)[0]
+    ax = axes[0]
+    step_s = _step_seconds(ds)
+    bases = [str(b) for b in ds["base_scenario"].values]
+    seen: list[str] = []
+    colours: dict[str, str] = {}
+    for i, base in enumerate(bases):
+        if base in seen:
+            continue
+        seen.append(base)
+        steps = np.asarray(ds["seeing_step"].values[i], dtype=float)
+        steps = steps[np.isfinite(steps)]
+        t = np.arange(steps.size + 1) * step_s
+        kind = str(ds["sequence"].values[i]) if "sequence" in ds.coords else ""
+        label = f"{base} ({kind})" if kind else base
+        colour = colours[base] = f"C{len(seen) - 1}"
+        dash = ("-", "--", "-.", ":")[(len(seen) - 1) % 4]
+        ax.stairs(steps, t, lw=1.8, label=label, baseline=None, color=colour, linestyle=dash)
+        ax.plot(t[:-1] + step_s / 2, steps, "o", ms=3, color=colour)
+    ax.set(
+        xlabel="time since the loop start [s]",
+        ylabel="seeing FWHM at 0.5 µm [arcsec]",
+        ylim=(0.0, None),
+    )
+    ax.set_title(f"Seeing sequences used ({step_s:g} s per step)", fontsize=11)
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=9)
+    if has_rec:
+        ax_r = axes[1]
+        for j, name in enumerate(ds["recording"].values):
+            t = np.asarray(ds["recording_time"].values[j], dtype=float)
+            s = np.asarray(ds["recording_seeing"].values[j], dtype=float)
+            ok = np.isfinite(t) & np.isfinite(s)
+            ax_r.plot(
+                t[ok] / 60.0,
+                s[ok],
+                ".",
+                ms=5,
+                color=colours.get(str(name), f"C{j}"),
+                label=f"{name}: {ok.sum()} samples",
+            )
+        ax_r.set(
+            xlabel="time since the first sample [min]",
+            ylabel="recorded seeing at 0.5 µm [arcsec]",
+            ylim=(0.0, None),
+        )
+        ax_r.set_title("Recorded seeing file(s)", fontsize=11)
+        ax_r.grid(True, alpha=0.3)
+        ax_r.legend(fontsize=9)
+    fig.suptitle("Seeing at 0.5 µm during the Sec. 4 runs (paper Fig. 3)", fontsize=11)
+    return fig
+
+
+def _scenario_indices(ds: xr.Dataset, figure: int) -> list[int]:
+    if "figure" not in ds.coords:
+        raise ValueError("adaptive store has no 'figure' coordinate")
+    idx = [i for i, f in enumerate(np.asarray(ds["figure"].values)) if int(f) == int(figure)]
+    if not idx:
+        raise ValueError(
+            f"no scenario of the adaptive store is marked for Figure {figure} "
+            f"(set 'figure: {figure}' on a scenario of adaptive.scenarios)"
+        )
+    return idx
+
+
+def plot_scenario_figure(ds: xr.Dataset, figure: int) -> Figure:
+    """Figures 4, 5 or 6: Strehl and defocus against iteration, adjusted vs held.
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        ``results/adaptive.zarr`` (see :data:`ADAPTIVE_VARIABLES`).
+    figure : int
+        Draw the scenario runs whose ``figure`` coordinate equals it.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        Two axes (Strehl, defocus), legend below; x: iteration, top axis: time [s].
+
+    Raises
+    ------
+    ValueError
+        If a variable is missing or no scenario is marked for ``figure``.
+    """
+    _require(ds, ADAPTIVE_VARIABLES, "adaptive store")
+    idx = _scenario_indices(ds, figure)
+    modes = [str(m) for m in ds["mode"].values]
+    if "adjusted" not in modes or "held" not in modes:
+        raise ValueError(f"adaptive store has modes {modes}, expected 'adjusted' and 'held'")
+    rate = float(ds.attrs["rate_hz"])
+    fig = Figure(figsize=(10.0, 4.8), layout="constrained")
+    FigureCanvasAgg(fig)
+    ax_s, ax_l = fig.subplots(1, 2)
+    handles: list[Line2D] = []
+    names = [str(n) for n in ds["scenario"].values]
+    seeing_handle: Line2D | None = None
+    for k, i in enumerate(idx):
+        n = int(ds["iterations"].values[i])
+        it = np.arange(n)
+        mag = float(ds["magnitude"].values[i]) if "magnitude" in ds.coords else float("nan")
+        colour = _colour(mag, k)
+        tag = f"m = {mag:g}" if len(idx) > 1 else names[i]
+        for mode, style in (("adjusted", "-"), ("held", ":")):
+            run = ds.isel(scenario=i).sel(mode=mode)
+            running = np.asarray(run["strehl_running"].values[:n], dtype=float)
+            defocus = np.asarray(run["defocus"].values[:n], dtype=float)
+            final = float(run["strehl_final"].values)
+            if mode == "adjusted":
+                label = f"{tag}: adjusted, average {final:.2f}"
+            else:
+                held = float(ds["initial_defocus"].values[i])
+                label = f"{tag}: held at {held:.1f} m, average {final:.2f}"
+            (h,) = ax_s.plot(it, running, style, color=colour, lw=1.8, label=label)
+            ax_l.plot(it, defocus, style, color=colour, lw=1.4 if mode == "adjusted" else 1.8)
+            handles.append(h)
+        if seeing_handle is None:
+            seeing_it = np.asarray(ds["seeing"].values[i][:n], dtype=float)
+            every = max(1, n // 70)
+            (seeing_handle,) = ax_s.plot(
+                it[::every], seeing_it[::every] / 2, color="tab:gray", label="seeing / 2 [arcsec]",
+                **_CIRCLE,
+            )  # fmt: skip
+            ax_l.plot(it[::every], seeing_it[::every], color="tab:gray", **_CIRCLE)
+    if seeing_handle is not None and len(idx) == 1:  # several: one legend column per run
+        handles.append(seeing_handle)
+    wavelength = ds.attrs.get("science_wavelength_m")
+    strehl_label = "Strehl ratio"
+    if wavelength is not None:
+        strehl_label += f" at {float(wavelength) * 1e6:.2f} µm"
+    xlabel = f"iteration ({rate:g} Hz)"
+    ax_s.set(xlabel=xlabel, ylabel=f"{strehl_label}, average since the start", ylim=(0.0, 1.0))
+    ax_s.set_title("Average Strehl ratio (circles: seeing / 2 [arcsec])", fontsize=11)
+    top = np.nanmax(np.r_[ds["defocus"].values[idx].ravel(), ds["seeing"].values[idx].ravel()])
+    ax_l.set(
+        xlabel=xlabel,
+        ylabel="defocus distance l [m]",
+        ylim=(0.0, 1.08 * float(top)),
+    )
+    ax_l.set_title("Defocus distance (circles: seeing [arcsec])", fontsize=11)
+    for ax in (ax_s, ax_l):
+        ax.grid(True, alpha=0.3)
+        ax.secondary_xaxis("top", functions=(lambda i: i / rate, lambda t: t * rate)).set_xlabel(
+            "time [s]"
+        )
+    k3 = ds.attrs.get("k3")
+    parts = []
+    if k3 is not None:
+        parts.append(
+            f"k3 = {format_plus_minus(float(k3), float(ds.attrs.get('k3_uncertainty', 0)))}"
+        )
+    gains = sorted({float(ds["gain"].values[i]) for i in idx})
+    parts.append("gain " + ", ".join(f"{g:g}" for g in gains))
+    mags = (
+        sorted({float(ds["magnitude"].values[i]) for i in idx}) if "magnitude" in ds.coords else []
+    )
+    if len(mags) == 1:
+        parts.append(f"magnitude {mags[0]:g}")
+    init = (
+        sorted({float(ds["initial_seeing"].values[i]) for i in idx})
+        if "initial_seeing" in ds.coords
+        else []
+    )
+    if init:
+        parts.append(
+            "initial defocus from a long exposure at " + ", ".join(f'{s:g}"' for s in init)
+        )
+    title = f"Paper Fig. {figure}: {_PAPER_TITLES.get(int(figure), 'scenario')}"
+    fig.suptitle(title + "\n" + "; ".join(parts), fontsize=11)
+    ncol = 2 if len(idx) == 1 else len(idx)
+    fig.legend(handles=handles, loc="outside lower center", ncol=ncol, fontsize=9, frameon=False)
+    return fig

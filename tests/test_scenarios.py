@@ -1,0 +1,366 @@
+"""Sec. 4 stages: k3 fit, seeing-scaled turbulence, scenario runs adjusted vs held, datasets.
+
+The loops run on the tiny system of config/test.yaml (its numbers are not physics); the
+checks are about what the stages compute from the loops: the k3 fit, the controller's
+schedule as recorded in the store, the scaling of the turbulence with the seeing, the
+Eq. 4 initial defocus, the dataset layout.
+"""
+
+from __future__ import annotations
+
+import copy
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import xarray as xr
+
+from curvao import scenarios as S
+from curvao.adaptive import eq5_abscissa
+from curvao.bank import gather_bank, make_bank_entry
+from curvao.config import ConfigError, defocus_values, load_config, sweep_axes
+from curvao.fits import fit_through_origin
+from curvao.seeing import SeeingFileError
+from curvao.simulate import turbulence_sequence
+from curvao.store import open_store, provenance, write_store
+from curvao.system import System, make_system_dataset
+from curvao.units import ARCSEC, seeing_to_r0
+
+REPO = Path(__file__).resolve().parents[1]
+TEST_CONFIG = REPO / "config" / "test.yaml"
+
+
+@pytest.fixture(scope="module")
+def cfg() -> dict:
+    return load_config(REPO / "config" / "config.yaml", TEST_CONFIG)
+
+
+def synthetic_fits(cfg: dict, l0=None, g0=None, k2: float = 0.7) -> xr.Dataset:
+    """A fits store with made-up optima on the test sweep's seeing grid (not physics)."""
+    seeing = sweep_axes(cfg)[0]
+    l0 = np.linspace(0.5, 1.0, seeing.size) if l0 is None else np.asarray(l0, float)
+    g0 = np.full(seeing.size, 0.3) if g0 is None else np.asarray(g0, float)
+    ds = xr.Dataset(
+        {
+            "l0": ("seeing", l0, {"units": "m", "long_name": "optimal defocus"}),
+            "g0": ("seeing", g0, {"units": "1", "long_name": "optimal gain"}),
+            "k2": ((), k2, {"units": "1", "long_name": "Eq. 4 coefficient"}),
+        },
+        coords={"seeing": ("seeing", seeing, {"units": "arcsec", "long_name": "seeing"})},
+    )
+    ds.attrs.update(provenance(cfg, "fits"))
+    return ds
+
+
+@pytest.fixture(scope="module")
+def stores(cfg, tmp_path_factory):
+    """System, bank and synthetic fits stores of the test configuration."""
+    root = tmp_path_factory.mktemp("adaptive")
+    ds = make_system_dataset(cfg)
+    ds.attrs.update(provenance(cfg, "system"))
+    write_store(ds, root / "system.zarr")
+    system = System.from_dataset(ds, cfg)
+    bank = gather_bank([make_bank_entry(system, cfg, float(d)) for d in defocus_values(cfg)])
+    bank.attrs.update(provenance(cfg, "bank"))
+    write_store(bank, root / "bank.zarr")
+    write_store(synthetic_fits(cfg), root / "fits.zarr")
+    return root, system
+
+
+# ---------------------------------------------------------------------------------------
+# k3
+
+
+def test_k3_fit_recovers_the_eq5_slope_of_synthetic_points():
+    lam, ratio, n_sub = 0.7e-6, 60.0, 80
+    l0 = np.linspace(0.2, 1.8, 22)
+    # variances for which Eq. 5 with k3 = 1.2 gives exactly l0: sigma^(6/5) = l0 / (k3 c)
+    c = lam * ratio**2 * np.sqrt(n_sub)
+    var = (l0 / (1.2 * c)) ** (5 / 3)
+    k3, err, x = S.fit_k3(var, l0, lam, ratio, n_sub)
+    assert k3 == pytest.approx(1.2, rel=1e-12)
+    assert err == pytest.approx(0.0, abs=1e-12)
+    np.testing.assert_allclose(x, l0 / 1.2, rtol=1e-12)
+    # noisy l0 (0.05 m): the slope comes back within its standard error's reach, and the
+    # error is the residual scatter over sqrt(sum x^2)
+    noisy = l0 + np.random.default_rng(1).normal(0, 0.05, l0.size)
+    k3n, errn, x = S.fit_k3(var, noisy, lam, ratio, n_sub)
+    assert abs(k3n - 1.2) < 4 * errn
+    assert errn == pytest.approx(0.05 / np.sqrt(np.sum(x**2)), rel=0.5)
+    # a NaN point is left out
+    k3m, _, _ = S.fit_k3(np.r_[var, 1.0], np.r_[l0, np.nan], lam, ratio, n_sub)
+    assert k3m == pytest.approx(1.2, rel=1e-12)
+
+
+def test_k3_realisations_are_the_controllers_estimates():
+    var = np.random.default_rng(0).uniform(1, 2, 500)
+    real = S.k3_realisations(var, 300, 100)
+    assert real.size == 200  # the paper's 200 realisations
+    direct = [var[t - 100 : t].mean() for t in range(300, 500)]
+    np.testing.assert_allclose(real, direct, rtol=1e-12)
+    with pytest.raises(ValueError):
+        S.k3_realisations(var, 50, 100)
+
+
+def test_k3_dataset_from_synthetic_series(cfg):
+    k3cfg = cfg["adaptive"]["k3"]
+    n = int(k3cfg["iterations"])
+    l0 = np.array([0.5, np.nan])  # second seeing: no optimum (unfinished sweep)
+    fits = synthetic_fits(cfg, l0=l0)
+    c = float(cfg["wfs"]["wavelength_m"]) * 60.0**2 * np.sqrt(12)
+    var_true = (0.5 / (1.3 * c)) ** (5 / 3)
+    rng = np.random.default_rng(3)
+    series = {
+        float(fits.seeing[0]): {
+            "mirror_variance": var_true * (1 + 0.01 * rng.standard_normal(n)),
+            "strehl": np.full(n, 0.4),
+        }
+    }
+    # one finite point is not enough for a fit
+    with pytest.raises(ValueError, match="at least 2"):
+        S.make_k3_dataset(fits, series, cfg)
+    fits2 = synthetic_fits(cfg, l0=[0.5, 1.0])
+    var2 = (1.0 / (1.3 * c)) ** (5 / 3)
+    series[float(fits.seeing[1])] = {"mirror_variance": np.full(n, var2), "strehl": np.ones(n)}
+    ds = S.make_k3_dataset(fits2, series, cfg)
+    assert float(ds.k3) == pytest.approx(1.3, rel=0.01)
+    assert ds.attrs["fit_points"] == 2
+    assert ds["variance_realisations"].dims == ("seeing", "realisation")
+    assert ds.sizes["realisation"] == n - int(k3cfg["start"])
+    assert float(ds.variance_std[1]) < 1e-9 * var2 < float(ds.variance_std[0])
+    np.testing.assert_allclose(
+        ds.eq5_abscissa.values, eq5_abscissa(ds.variance_mean.values, 0.7e-6, 60.0, 12)
+    )
+    for name, var in {**ds.data_vars, **ds.coords}.items():
+        assert "units" in var.attrs and "long_name" in var.attrs, name
+
+
+# ---------------------------------------------------------------------------------------
+# turbulence and screen
+
+
+def test_seeing_turbulence_rescales_the_same_window(cfg, stores):
+    _, system = stores
+    sys4 = S.adaptive_system(system, cfg)
+    seeing_it = np.r_[np.full(10, 0.5), np.full(10, 1.2)]
+    phase = S.seeing_turbulence(sys4, seeing_it)
+    ref = turbulence_sequence(sys4, 0.5)  # constant seeing, the Sec. 3 code path
+    for t in (0, 9):
+        np.testing.assert_allclose(phase(t), ref(t), rtol=1e-6, atol=1e-6)
+    # after the change: same window, variance scaled as r0^(-5/3) with r0 ~ 1 / seeing
+    r0a, r0b = seeing_to_r0(np.array([0.5, 1.2]), sys4.sensing_wavelength)
+    for t in (10, 19):
+        ratio = np.var(phase(t)) / np.var(ref(t))
+        assert ratio == pytest.approx((r0b / r0a) ** (-5 / 3), rel=1e-5)
+        assert ratio == pytest.approx((1.2 / 0.5) ** (5 / 3), rel=1e-5)
+    # the wind at the Sec. 4 rate: 2 m/s / 200 Hz per frame
+    assert sys4.cfg["loop"]["rate_hz"] == 200.0 and cfg["loop"]["rate_hz"] == 1000.0
+
+
+def test_adaptive_screen_is_its_own_seeded_screen(cfg, stores):
+    _, system = stores
+    a, b = S.adaptive_screen(cfg), S.adaptive_screen(cfg)
+    assert a.shape == tuple(cfg["adaptive"]["screen_pixels"]) and a.dtype == np.float32
+    np.testing.assert_array_equal(a, b)
+    other = S.adaptive_screen({**cfg, "seed": cfg["seed"] + 1})
+    assert not np.allclose(a, other)
+    assert S.adaptive_system(system, cfg).screen.shape == a.shape
+    assert system.screen.shape == tuple(cfg["atmosphere"]["screen_pixels"])  # untouched
+
+
+def test_required_screen_columns_of_the_paper_run():
+    paper = load_config(REPO / "config" / "config.yaml")
+    # 13999 frames x 2 m/s / (200 Hz x 7.9/220 m) = 3898.45 px, + 237 px window + 1
+    assert S.required_screen_columns(paper, 14000) == 3898 + 237 + 1
+    assert paper["adaptive"]["screen_pixels"][1] >= 4136
+
+
+# ---------------------------------------------------------------------------------------
+# configuration and sequences
+
+
+def test_scenarios_expand_per_magnitude_with_the_initial_step(cfg):
+    runs = S.expand_scenarios(cfg)
+    names = [r.name for r in runs]
+    assert names == ["rising", "random", "faint_m5", "faint_m11"]
+    rising, random, faint5, faint11 = runs
+    assert rising.steps == pytest.approx((0.4, 0.7, 1.0))
+    assert random.steps[0] == 0.15 and faint5.steps[0] == 1.6
+    # same seed offset: the same draws after the first step, reproducibly
+    assert random.steps[1:] == faint5.steps[1:] == faint11.steps[1:]
+    draws = np.random.default_rng([cfg["seed"], 2, 0]).uniform(0.1, 1.8, 3)
+    np.testing.assert_allclose(random.steps[1:], draws[1:])
+    assert (faint5.magnitude, faint11.magnitude) == (5.0, 11.0)
+    assert all(0.1 <= s <= 1.8 for s in random.steps[1:])
+
+
+def test_file_scenario_reads_and_maps_the_recording(cfg, tmp_path):
+    path = tmp_path / "dimm.dat"
+    path.write_text(
+        "# YYYY MM DD hh mm ss seeing\n"
+        + "".join(f"2009 10 31 23 {2 * k:02d} 00 {0.3 + 0.1 * k:.2f}\n" for k in range(5))
+    )
+    spec = {
+        "sequence": "file", "path": str(path), "format": "auto", "mode": "index",
+        "steps": 4, "initial_seeing_arcsec": None, "magnitudes": [5.0], "figure": None,
+    }  # fmt: skip
+    steps, (t, s) = S.scenario_steps(spec, cfg, "rec")
+    np.testing.assert_allclose(s, 0.3 + 0.1 * np.arange(5))
+    np.testing.assert_allclose(steps, [0.3, 0.4, 0.5, 0.6])
+    np.testing.assert_allclose(t, np.arange(5) * 120.0)
+    c = copy.deepcopy(cfg)
+    c["adaptive"]["scenarios"] = {"rec": {**spec, "initial_seeing_arcsec": 0.2}}
+    (run,) = S.expand_scenarios(c)
+    assert run.steps[0] == 0.2 and run.recording is not None and len(run.recording[0]) == 5
+    path.write_text("2009 10 31 23 00 00 0.4\n2009 10 31 23 02 00 -0.1\n")
+    with pytest.raises(SeeingFileError, match=r"dimm\.dat, line 2"):
+        S.scenario_steps(spec, cfg, "rec")
+
+
+@pytest.mark.parametrize(
+    ("change", "message"),
+    [
+        (lambda a: a["scenarios"]["rising"].update(low_arcsec=0.1), "rising.low_arcsec"),
+        (lambda a: a["controller"].update(window=40), "controller.window"),
+        (lambda a: a["k3"].update(start=60), "k3.start"),
+        (lambda a: a.update(screen_pixels=[64, 56]), r"screen_pixels\[1\]"),
+        (lambda a: a["scenarios"]["faint"].update(figure=5), "faint.figure"),
+        (lambda a: a["scenarios"].update({"9bad": a["scenarios"]["rising"]}), "9bad"),
+        (lambda a: a["scenarios"]["random"].update(low_arcsec=2.0), "random.low_arcsec"),
+    ],
+)
+def test_cross_checks_name_the_key(cfg, change, message):
+    c = copy.deepcopy(cfg)
+    change(c["adaptive"])
+    with pytest.raises(ConfigError, match=message):
+        S.check_adaptive_config(c)
+
+
+def test_gain_is_g0_at_the_sweep_seeing_closest_to_the_mean(cfg):
+    fits = synthetic_fits(cfg, g0=[0.3, 0.6])  # seeing 0.4 and 1.0
+    assert S.scenario_gain(fits, 0.65) == (0.3, 0.4)
+    assert S.scenario_gain(fits, 0.75) == (0.6, 1.0)
+    fits = synthetic_fits(cfg, g0=[0.3, np.nan])
+    assert S.scenario_gain(fits, 0.9) == (0.3, 0.4)
+
+
+def test_initial_defocus_is_eq4_of_the_long_exposure_snapped(cfg, stores):
+    _, system = stores
+    sys4 = S.adaptive_system(system, cfg)
+    bank = [0.5, 1.0, 1.5]
+    snapped, raw, theta = S.initial_defocus(sys4, 1.0, 0.7, bank, (0.1, 3.0))
+    d = 7.9
+    by_hand = 0.7 * (1.65 / 0.7) ** 0.2 * (60 * d) ** 2 * np.sqrt(12) / d * theta * ARCSEC
+    assert raw == pytest.approx(by_hand, rel=1e-9)
+    assert snapped == bank[int(np.argmin(np.abs(np.array(bank) - raw)))]
+    # the long-exposure image widens with the seeing
+    _, raw2, theta2 = S.initial_defocus(sys4, 1.6, 0.7, bank, (0.1, 3.0))
+    assert theta2 > theta and raw2 > raw
+    assert S.initial_defocus(sys4, 1.0, 0.7, bank, (0.1, 0.6))[0] == 0.5
+
+
+# ---------------------------------------------------------------------------------------
+# the stages
+
+
+@pytest.fixture(scope="module")
+def stage_stores(cfg, stores):
+    root, _ = stores
+    k3 = S.run_k3_stage(root / "system.zarr", root / "bank.zarr", root / "fits.zarr", cfg)
+    k3.attrs.update(provenance(cfg, "k3"))
+    write_store(k3, root / "k3.zarr")
+    ad = S.run_adaptive_stage(
+        root / "system.zarr", root / "bank.zarr", root / "fits.zarr", root / "k3.zarr", cfg
+    )
+    ad.attrs.update(provenance(cfg, "adaptive"))
+    write_store(ad, root / "adaptive.zarr")
+    return root
+
+
+def test_k3_stage_store(cfg, stage_stores):
+    ds = open_store(stage_stores / "k3.zarr").load()
+    assert ds["mirror_variance"].dims == ("seeing", "iteration")
+    assert ds.sizes["iteration"] == cfg["adaptive"]["k3"]["iterations"]
+    assert np.all(np.isfinite(ds.variance_mean)) and np.all(ds.variance_mean > 0)
+    assert np.isfinite(float(ds.k3)) and float(ds.k3) > 0
+    # k3 is the fit through the origin of the stored points
+    k3, err = fit_through_origin(ds.eq5_abscissa.values, ds.l0.values)
+    assert float(ds.k3) == pytest.approx(k3) and float(ds.k3_uncertainty) == pytest.approx(err)
+    assert ds.attrs["stage"] == "k3"
+
+
+def test_adjusted_and_held_runs_follow_the_schedule(cfg, stage_stores):
+    ds = open_store(stage_stores / "adaptive.zarr").load()
+    assert ds["defocus"].dims == ("scenario", "mode", "iteration")
+    assert list(ds["mode"].values) == ["adjusted", "held"]
+    ctl = cfg["adaptive"]["controller"]
+    start, period = ctl["start"], ctl["period"]
+    bank = defocus_values(cfg)
+    n = 3 * cfg["adaptive"]["iterations_per_seeing"]
+    assert ds.sizes["iteration"] == n
+    total_switches = 0
+    for name in ds.scenario.values:
+        run = ds.sel(scenario=name)
+        held = run.defocus.sel(mode="held").values
+        assert np.all(held == float(run.initial_defocus))
+        adj = run.defocus.sel(mode="adjusted").values
+        assert adj[0] == float(run.initial_defocus)
+        changes = np.flatnonzero(np.diff(adj)) + 1  # iterations from which a new defocus acts
+        assert all(t >= start and (t - start) % period == 0 for t in changes), changes
+        assert int(run.switches.sel(mode="adjusted")) == changes.size
+        assert int(run.switches.sel(mode="held")) == 0
+        assert all(np.any(np.abs(bank - d) < 1e-9) for d in np.unique(adj))
+        total_switches += changes.size
+        # seeing per iteration: the steps, iterations_per_seeing each
+        per = cfg["adaptive"]["iterations_per_seeing"]
+        np.testing.assert_array_equal(run.seeing.values, np.repeat(run.seeing_step.values, per))
+        for mode in ("adjusted", "held"):
+            s = run.strehl.sel(mode=mode).values
+            np.testing.assert_allclose(
+                run.strehl_running.sel(mode=mode).values, np.cumsum(s) / np.arange(1, n + 1)
+            )
+            assert float(run.strehl_final.sel(mode=mode)) == pytest.approx(s.mean())
+    assert total_switches > 0  # the controller acted somewhere
+    assert set(ds.magnitude.values) == {5.0, 11.0}
+    assert ds.attrs["k3"] == pytest.approx(float(open_store(stage_stores / "k3.zarr").k3))
+    for name, var in {**ds.data_vars, **ds.coords}.items():
+        assert "units" in var.attrs and "long_name" in var.attrs, name
+    assert ds["seeing"].attrs["units"] == "arcsec" and ds["defocus"].attrs["units"] == "m"
+    assert ds["time"].attrs["units"] == "s"
+
+
+def test_scenario_runs_are_deterministic_and_worker_independent(cfg, stores, stage_stores):
+    root, _ = stores
+    ref = open_store(stage_stores / "k3.zarr").load()
+    again = S.run_k3_stage(
+        root / "system.zarr", root / "bank.zarr", root / "fits.zarr", cfg, n_workers=2
+    )
+    np.testing.assert_array_equal(again.mirror_variance.values, ref.mirror_variance.values)
+    ctx = S._context(str(root / "system.zarr"), str(root / "bank.zarr"), cfg)
+    (sc, *_) = S.expand_scenarios(cfg)
+    plan = S.ScenarioPlan(0.3, 0.4, 0.5, 0.45, 0.4)
+    a = S.run_scenario(ctx.system, sc, "adjusted", plan, 1.2, ctx.make, ctx.bank_defocus)
+    b = S.run_scenario(ctx.system, sc, "adjusted", plan, 1.2, ctx.make, ctx.bank_defocus)
+    np.testing.assert_array_equal(a["strehl"], b["strehl"])
+    np.testing.assert_array_equal(a["defocus"], b["defocus"])
+
+
+def test_snakemake_plans_the_sec4_targets(tmp_path):
+    cmd = [
+        sys.executable, "-m", "snakemake", "-n", "--snakefile", str(REPO / "Snakefile"),
+        "--directory", str(tmp_path), "results/figures/fig6.png", "results/figures/fig3.png",
+        "--configfile", str(TEST_CONFIG),
+    ]  # fmt: skip
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120, check=False)
+    out = proc.stdout + proc.stderr
+    assert proc.returncode == 0, out
+    for rule in ("k3", "adaptive", "fig3", "fig6", "fits", "sweep"):
+        assert f"rule {rule}:" in out or f"\n{rule} " in out, (rule, out)
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("adaptive:\n  controller: {window: 40}\n")
+    proc = subprocess.run(
+        [*cmd, str(bad)], capture_output=True, text=True, timeout=120, check=False
+    )
+    assert proc.returncode != 0 and "adaptive.controller.window" in proc.stdout + proc.stderr

@@ -1,0 +1,39 @@
+"""Snakemake script of rule ``k3``: loops at the Sec. 3 optimum, k3 of Eq. 5, k3.zarr."""
+
+import os
+
+if __name__ == "__main__":
+    smk = snakemake  # noqa: F821 (injected by Snakemake)
+    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ[var] = "1"  # one BLAS thread per loop (dask workers inherit this)
+
+    import logging
+    import sys
+    import time
+
+    from curvao import store
+    from curvao.scenarios import run_k3_stage
+
+    logging.basicConfig(
+        level=logging.INFO,
+        format="%(asctime)s %(message)s",
+        handlers=[logging.FileHandler(smk.log[0]), logging.StreamHandler(sys.stderr)],
+    )
+    logging.captureWarnings(True)
+    logging.getLogger("distributed").setLevel(logging.WARNING)
+    log = logging.getLogger("curvao.scenarios")
+
+    start = time.perf_counter()
+    ds = run_k3_stage(
+        smk.input.system, smk.input.bank, smk.input.fits, smk.config, n_workers=smk.threads
+    )
+    ds.attrs.update(store.provenance(smk.config, "k3"))
+    store.write_store(ds, smk.output[0])
+    log.info(
+        "k3 = %.4f +- %.4f from %d points; wrote %s in %.1f s",
+        ds.attrs["k3"],
+        ds.attrs["k3_uncertainty"],
+        ds.attrs["fit_points"],
+        smk.output[0],
+        time.perf_counter() - start,
+    )

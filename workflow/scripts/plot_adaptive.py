@@ -1,0 +1,29 @@
+"""Snakemake script of rules ``fig3`` .. ``fig6``: the paper's Sec. 4 figures from adaptive.zarr."""
+
+if __name__ == "__main__":
+    smk = snakemake  # noqa: F821 (injected by Snakemake)
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+
+    import logging
+
+    from curvao import store
+    from curvao.figures import save_figure
+    from curvao.figures_adaptive import description, plot_fig3, plot_scenario_figure
+
+    logging.basicConfig(filename=smk.log[0], level=logging.INFO, format="%(asctime)s %(message)s")
+    logging.captureWarnings(True)
+
+    number = int(smk.params.figure)
+    ds = store.open_store(smk.input.adaptive)
+    fig = plot_fig3(ds) if number == 3 else plot_scenario_figure(ds, number)
+    text = description(ds)
+    save_figure(
+        fig,
+        smk.output.png,
+        smk.output.pdf,
+        metadata={"Title": f"curvao: paper Fig. {number}", "Description": text},
+    )
+    logging.getLogger("curvao").info("wrote %s and %s (%s)", smk.output.png, smk.output.pdf, text)
