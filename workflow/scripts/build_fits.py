@@ -1,20 +1,13 @@
 """Snakemake script of rule ``fits``: optimum, constant-defocus curves and k2 (Eq. 4)."""
 
-import os
-
 if __name__ == "__main__":
     smk = snakemake  # noqa: F821 (injected by Snakemake)
-    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-        os.environ[var] = str(smk.threads)  # before NumPy is imported
+    from curvao.rulescript import prepare
 
-    import logging
+    log = prepare(smk)  # threads pinned before NumPy is imported
 
     from curvao import store
     from curvao.fits import make_fits_dataset
-
-    logging.basicConfig(filename=smk.log[0], level=logging.INFO, format="%(asctime)s %(message)s")
-    logging.captureWarnings(True)
-    log = logging.getLogger("curvao")
 
     sweep = store.open_store(smk.input.sweep).load()
     longexposure = store.open_store(smk.input.longexposure).load()

@@ -1,21 +1,15 @@
 """Snakemake script of rule ``longexposure``: long-exposure images and theta50 per seeing."""
 
-import os
-
 if __name__ == "__main__":
     smk = snakemake  # noqa: F821 (injected by Snakemake)
-    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-        os.environ[var] = str(smk.threads)  # before NumPy is imported
+    from curvao.rulescript import prepare
 
-    import logging
+    log = prepare(smk)  # threads pinned before NumPy is imported
+
     import time
 
     from curvao import store
     from curvao.longexposure import load_system, make_longexposure_dataset
-
-    logging.basicConfig(filename=smk.log[0], level=logging.INFO, format="%(asctime)s %(message)s")
-    logging.captureWarnings(True)
-    log = logging.getLogger("curvao")
 
     start = time.perf_counter()
     system = load_system(smk.input.system, smk.config)

@@ -2,18 +2,16 @@
 
 if __name__ == "__main__":
     smk = snakemake  # noqa: F821 (injected by Snakemake)
+    from curvao.rulescript import prepare
+
+    log = prepare(smk)
 
     import matplotlib
 
     matplotlib.use("Agg")
 
-    import logging
-
     from curvao import store
     from curvao.figures import plot_fig2, save_figure
-
-    logging.basicConfig(filename=smk.log[0], level=logging.INFO, format="%(asctime)s %(message)s")
-    logging.captureWarnings(True)
 
     sweep = store.open_store(smk.input.sweep)
     fits = store.open_store(smk.input.fits)
@@ -30,6 +28,4 @@ if __name__ == "__main__":
         smk.output.pdf,
         metadata={"Title": "curvao: paper Fig. 2", "Description": description},
     )
-    logging.getLogger("curvao").info(
-        "wrote %s and %s (%s)", smk.output.png, smk.output.pdf, description
-    )
+    log.info("wrote %s and %s (%s)", smk.output.png, smk.output.pdf, description)
