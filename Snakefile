@@ -52,4 +52,7 @@ rule all:
         "results/fits.zarr",
         "results/figures/fig2.png",
         "results/figures/fig2.pdf",
+        "results/k3.zarr",
+        "results/adaptive.zarr",
+        ADAPTIVE_FIGURES,
     default_target: True

@@ -46,7 +46,13 @@ def test_schema_covers_exactly_the_default_keys(default_cfg):
     # required and no others allowed.
     def walk(value, schema, where):
         if isinstance(value, dict):
-            assert schema.get("additionalProperties") is False, where
+            extra = schema.get("additionalProperties")
+            if isinstance(extra, dict):  # free-named entries, e.g. adaptive.scenarios
+                for key, sub in value.items():
+                    assert set(sub) <= set(extra["properties"]), f"{where}.{key}"
+                    assert set(extra["required"]) <= set(sub), f"{where}.{key}"
+                return
+            assert extra is False, where
             assert set(schema["properties"]) == set(value), where
             assert set(schema["required"]) == set(value), where
             for key, sub in value.items():

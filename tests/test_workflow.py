@@ -132,6 +132,20 @@ def test_figure_2_files(run_dir):
     assert pdf.read_bytes()[:5] == b"%PDF-"
 
 
+def test_section_4_stores_and_figures(run_dir, cfg):
+    k3 = xr.open_zarr(run_dir / "results" / "k3.zarr", consolidated=True)
+    assert np.isfinite(float(k3["k3"])) and float(k3["k3"]) > 0
+    _check_conventions(k3, cfg)
+    ad = xr.open_zarr(run_dir / "results" / "adaptive.zarr", consolidated=True)
+    assert {"scenario", "mode", "iteration"} <= set(ad.dims)
+    assert list(ad["mode"].values) == ["adjusted", "held"]
+    _check_conventions(ad, cfg)
+    for n in (3, 4, 5, 6):
+        png = run_dir / "results" / "figures" / f"fig{n}.png"
+        if n == 3 or png.exists():
+            assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", png
+
+
 def test_bank_entries_and_logs(run_dir, cfg):
     for value in defocus_values(cfg):
         label = defocus_label(value)
