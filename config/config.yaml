@@ -66,6 +66,8 @@ sweep:                         # Sec. 3: every (seeing, defocus, gain) is one cl
   defocus_m: {start: 0.1, stop: 1.8, step: 0.1}    # Sec. 3: l = 0.1 .. 1.8 m (each must be a bank value)
   gain: {start: 0.1, stop: 1.0, step: 0.1}         # Sec. 3 / Table 1: g = 0.1 .. 1.0
   scheduler_address: null      # null: a LocalCluster with the rule's threads; or "tcp://host:8786"
+  split: none                  # Snakemake jobs of the sweep: none = one job; seeing = one job per
+                               #   seeing value plus a merge job (batch clusters); same store either way
   divergence_ratio: 1.0        # flag a loop as diverged when its final residual rms exceeds the
                                #   open-loop rms times this (our criterion; the paper gives none)
   abort_ratio: 10.0            # stop a loop whose residual rms stays above 10x the open-loop rms for

@@ -12,7 +12,13 @@ import xarray as xr
 from curvao.bank import gather_bank, make_bank_entry
 from curvao.config import defocus_values, load_config, sweep_axes
 from curvao.store import provenance, write_store
-from curvao.sweep import finalize, loop_summary, open_or_create_work_store, run_sweep
+from curvao.sweep import (
+    finalize,
+    loop_summary,
+    open_or_create_work_store,
+    run_sweep,
+    scheduler_address,
+)
 from curvao.system import System, make_system_dataset
 
 REPO = Path(__file__).resolve().parents[1]
@@ -101,3 +107,46 @@ def test_work_store_of_another_configuration_is_replaced(stores, tmp_path):
     assert open_or_create_work_store(work, cfg).sum() == 1  # same config: kept
     other = {**cfg, "loop": {**cfg["loop"], "iterations": 150}}
     assert open_or_create_work_store(work, other).sum() == 0  # other config: afresh
+
+
+def test_scheduler_address_from_config_then_environment(monkeypatch):
+    cfg = {"sweep": {"scheduler_address": None}}
+    monkeypatch.delenv("DASK_SCHEDULER_ADDRESS", raising=False)
+    assert scheduler_address(cfg) is None
+    monkeypatch.setenv("DASK_SCHEDULER_ADDRESS", "tcp://10.0.0.1:8786")
+    assert scheduler_address(cfg) == "tcp://10.0.0.1:8786"
+    cfg["sweep"]["scheduler_address"] = "tcp://127.0.0.1:8786"
+    assert scheduler_address(cfg) == "tcp://127.0.0.1:8786"
+
+
+def test_failed_tasks_are_reported_and_the_others_kept(stores, tmp_path, monkeypatch):
+    cfg, root = stores
+    monkeypatch.delenv("DASK_SCHEDULER_ADDRESS", raising=False)
+    # a third defocus that the bank lacks: its tasks fail in select_defocus (KeyError)
+    sweep = {**cfg["sweep"], "defocus_m": {"start": 0.5, "stop": 1.5, "step": 0.5}}
+    bad = {**cfg, "sweep": sweep}
+    n_seeing = sweep_axes(bad)[0].size
+    work = tmp_path / "w.zarr"
+    lines = []
+    with pytest.raises(RuntimeError, match=f"{n_seeing} sweep tasks failed") as info:
+        run_full(bad, root, work, n_workers=1, report=lines.append)
+    assert "not in the bank" in str(info.value)
+    assert sum("failed (KeyError" in line for line in lines) == n_seeing
+    done = xr.open_zarr(work)["done"].values
+    np.testing.assert_array_equal(done, [[True, True, False]] * n_seeing)
+
+
+def test_part_runs_cover_their_seeing_rows_only(stores, tmp_path, monkeypatch):
+    cfg, root = stores
+    monkeypatch.delenv("DASK_SCHEDULER_ADDRESS", raising=False)
+    seeing, defocus, _ = sweep_axes(cfg)
+    work = tmp_path / "part.zarr"
+    done = run_full(cfg, root, work, n_workers=1, seeing_indices=[1])
+    assert done.shape == (1, defocus.size) and done.all()
+    part = xr.open_zarr(work)
+    assert part.attrs["seeing_indices"] == [1]
+    np.testing.assert_array_equal(part["seeing"].values, seeing[[1]])
+    # a work store of another part is not resumed
+    assert open_or_create_work_store(work, cfg, [0]).sum() == 0
+    with pytest.raises(ValueError, match="ascending"):
+        run_full(cfg, root, tmp_path / "x.zarr", seeing_indices=[len(seeing)])

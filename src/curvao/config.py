@@ -539,7 +539,7 @@ STAGE_SECTIONS: dict[str, tuple[str, ...]] = {
 
 
 #: Keys that never change a product (where to compute, defaults of other commands).
-HASH_IGNORED: tuple[str, ...] = ("sweep.scheduler_address", "loop.gain")
+HASH_IGNORED: tuple[str, ...] = ("sweep.scheduler_address", "sweep.split", "loop.gain")
 
 
 def stage_hash(cfg: Mapping, stage: str) -> str:

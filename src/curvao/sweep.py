@@ -12,15 +12,28 @@ tasks are done the work store is copied into the final product atomically.
 
 A reader may open the work store at any time (``xarray.open_zarr``): values
 where ``done`` is False are the fill value NaN.
+
+Where the tasks run: a ``LocalCluster`` by default, or an existing dask cluster whose
+scheduler address is ``sweep.scheduler_address`` or ``DASK_SCHEDULER_ADDRESS``. Tasks are
+pure functions of (stores, configuration, seeing, defocus) with no side effect: only the
+client writes results, as they arrive. A worker that dies mid-task therefore costs only a
+rerun of that task elsewhere (dask's scheduler reschedules it, up to
+``distributed.scheduler.allowed-failures`` deaths per task, 3 by default), and a task run
+twice gives the same numbers.
+
+The sweep can also be run in parts, a subset of the seeing values each (``seeing_indices``,
+used by Snakemake when ``sweep.split`` is ``seeing``); :func:`merge_parts` combines the
+finished part stores into the store a single run writes, bit for bit.
 """
 
 from __future__ import annotations
 
 import logging
 import os
+import tempfile
 import time
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -114,14 +127,24 @@ _INPUTS: dict[tuple[str, str, str], tuple[System, xr.Dataset]] = {}
 
 
 def _worker_inputs(system_path: str, bank_path: str, cfg: dict) -> tuple[System, xr.Dataset]:
-    """System and bank, read from the stores once per worker process and configuration."""
+    """System and bank, read from the stores once per worker process and configuration.
+
+    The stores are read in this thread (dask's synchronous scheduler): inside a dask worker
+    ``.load()`` would otherwise send the chunk reads to the cluster as sub-tasks and wait
+    for them from a task, which costs a round trip per chunk and can stall a cluster whose
+    threads are all waiting.
+    """
+    import dask
+
     from .store import open_store
 
     key = (system_path, bank_path, config_hash(cfg))
     if key not in _INPUTS:
         _INPUTS.clear()
-        system = System.from_dataset(open_store(system_path).load(), cfg)
-        _INPUTS[key] = (system, open_store(bank_path).load())
+        with dask.config.set(scheduler="synchronous"):
+            system = System.from_dataset(open_store(system_path).load(), cfg)
+            bank = open_store(bank_path).load()
+        _INPUTS[key] = (system, bank)
     return _INPUTS[key]
 
 
@@ -187,10 +210,30 @@ def empty_sweep_dataset(cfg: dict) -> xr.Dataset:
     )
 
 
-def open_or_create_work_store(path: Path, cfg: dict) -> xr.Dataset:
+def _part_attr(seeing_indices: Sequence[int] | None) -> list[int] | None:
+    return None if seeing_indices is None else [int(i) for i in seeing_indices]
+
+
+def open_or_create_work_store(
+    path: Path, cfg: dict, seeing_indices: Sequence[int] | None = None
+) -> np.ndarray:
     """Open the work store if it belongs to this configuration, else (re)create it.
 
-    Returns the ``done`` flags as a loaded dataset.
+    Parameters
+    ----------
+    path : Path
+        The work store.
+    cfg : dict
+        Validated configuration.
+    seeing_indices : sequence of int, optional
+        Part of the sweep: only these seeing values (indices into the sweep's seeing axis,
+        ascending). The store then covers these rows only and records them in its
+        ``seeing_indices`` attribute. None: the whole sweep.
+
+    Returns
+    -------
+    ndarray of bool, shape (n_seeing of the store, n_defocus)
+        The ``done`` flags.
     """
     import zarr
     import zarr.errors
@@ -198,17 +241,22 @@ def open_or_create_work_store(path: Path, cfg: dict) -> xr.Dataset:
     from .store import provenance
 
     want = stage_hash(cfg, "sweep")
+    part = _part_attr(seeing_indices)
     if path.exists():
         try:
             group = zarr.open_group(str(path), mode="r")
-            if group.attrs.get("stage_hash") == want:
+            attrs = group.attrs.asdict()
+            if attrs.get("stage_hash") == want and attrs.get("seeing_indices") == part:
                 done = np.asarray(group["done"][...])
                 log.info("resuming %s: %d of %d tasks already done", path, done.sum(), done.size)
                 return done
-            log.info("%s belongs to another configuration: starting afresh", path)
+            log.info("%s belongs to another configuration or part: starting afresh", path)
         except Exception as err:  # unreadable leftovers: start afresh
             log.info("%s unreadable (%s): starting afresh", path, err)
     ds = empty_sweep_dataset(cfg)
+    if part is not None:
+        ds = ds.isel(seeing=part)
+        ds.attrs["seeing_indices"] = part
     ds.attrs.update(provenance(cfg, "sweep"))
     n_gain = ds.sizes["gain"]
     encoding = {name: {"chunks": (1, 1, n_gain)} for name in RESULT_VARIABLES}
@@ -224,7 +272,10 @@ def open_or_create_work_store(path: Path, cfg: dict) -> xr.Dataset:
 
 
 def write_task(path: Path, i: int, j: int, result: dict[str, np.ndarray]) -> None:
-    """Write one task's values into its own chunks, then set its ``done`` flag."""
+    """Write one task's values into its own chunks, then set its ``done`` flag.
+
+    ``i`` is the row of the store (the seeing index within a part store).
+    """
     import zarr
 
     group = zarr.open_group(str(path), mode="r+")
@@ -237,6 +288,57 @@ def write_task(path: Path, i: int, j: int, result: dict[str, np.ndarray]) -> Non
 # driver
 
 
+def scheduler_address(cfg: dict) -> str | None:
+    """Address of the dask scheduler to use: ``sweep.scheduler_address``, else
+    ``DASK_SCHEDULER_ADDRESS``, else None (a LocalCluster)."""
+    return cfg["sweep"].get("scheduler_address") or os.environ.get("DASK_SCHEDULER_ADDRESS") or None
+
+
+def _probe_worker(paths: list[str]) -> dict:
+    """Run on each worker of an existing cluster before the sweep (see :func:`_check_workers`)."""
+    import curvao
+
+    return {
+        "curvao_version": curvao.__version__,
+        "missing": [p for p in paths if not Path(p).exists()],
+        "omp_num_threads": os.environ.get("OMP_NUM_THREADS"),
+    }
+
+
+def _check_workers(client, paths: list[str]) -> int:
+    """Check the workers connected now: curvao importable at our version, stores readable.
+
+    Returns the number of workers. Workers that join later are not checked; a task that
+    fails on one of them fails the sweep with that worker's error.
+    """
+    import curvao
+
+    replies = client.run(_probe_worker, paths, on_error="return")
+    problems = []
+    for worker, reply in sorted(replies.items()):
+        if isinstance(reply, BaseException):
+            problems.append(f"{worker}: cannot run curvao ({type(reply).__name__}: {reply})")
+        elif reply["curvao_version"] != curvao.__version__:
+            problems.append(
+                f"{worker}: curvao {reply['curvao_version']}, the client has {curvao.__version__}"
+            )
+        elif reply["missing"]:
+            problems.append(
+                f"{worker}: cannot see {', '.join(reply['missing'])} (the stores must be on a "
+                "file system shared by the client and the workers, at the same path)"
+            )
+        elif reply["omp_num_threads"] != "1":
+            log.warning(
+                "%s: OMP_NUM_THREADS=%s; start workers with one BLAS thread (dask's nanny "
+                "does, or set OMP_NUM_THREADS=1) for results identical to a local run",
+                worker,
+                reply["omp_num_threads"],
+            )
+    if problems:
+        raise RuntimeError("dask workers not usable for the sweep:\n  " + "\n  ".join(problems))
+    return len(replies)
+
+
 def _client(n_workers: int, address: str | None):
     from dask.distributed import Client, LocalCluster
 
@@ -244,10 +346,9 @@ def _client(n_workers: int, address: str | None):
     for name in list(logging.root.manager.loggerDict):
         if name.startswith("distributed"):
             logging.getLogger(name).setLevel(logging.WARNING)
-    address = address or os.environ.get("DASK_SCHEDULER_ADDRESS")
     if address:
         log.info("using the dask scheduler at %s", address)
-        return Client(address), None
+        return Client(address, timeout=60), None
     cluster = LocalCluster(
         n_workers=n_workers,
         threads_per_worker=1,
@@ -266,6 +367,18 @@ def task_order(cfg: dict, todo: list[tuple[int, int]]) -> list[tuple[int, int]]:
     return sorted(todo, key=lambda ij: (defocus[ij[1]], ij[0]))
 
 
+def _check_seeing_indices(cfg: dict, seeing_indices: Sequence[int] | None) -> np.ndarray:
+    n_seeing = sweep_axes(cfg)[0].size
+    if seeing_indices is None:
+        return np.arange(n_seeing)
+    rows = np.asarray([int(i) for i in seeing_indices], dtype=int)
+    if rows.size == 0 or np.any(np.diff(rows) <= 0) or rows[0] < 0 or rows[-1] >= n_seeing:
+        raise ValueError(
+            f"seeing_indices must be ascending indices in 0..{n_seeing - 1}, got {list(rows)}"
+        )
+    return rows
+
+
 def run_sweep(
     system_path: str | Path,
     bank_path: str | Path,
@@ -274,67 +387,102 @@ def run_sweep(
     n_workers: int = 1,
     max_tasks: int | None = None,
     report: Callable[[str], None] | None = None,
+    seeing_indices: Sequence[int] | None = None,
 ) -> np.ndarray:
     """Run (or resume) the sweep into the work store.
 
     Parameters
     ----------
     system_path, bank_path : path
-        The system and bank stores.
+        The system and bank stores. On an existing dask cluster the workers open them at
+        the same (absolute) path, so they must be on a shared file system.
     cfg : dict
         Validated configuration.
     work_path : path
         Work store (created or resumed).
     n_workers : int
-        Worker processes of the LocalCluster (ignored with a scheduler address).
+        Worker processes of the LocalCluster (ignored with a scheduler address, see
+        :func:`scheduler_address`).
     max_tasks : int, optional
         Stop after this many new tasks (used to test resuming).
     report : callable, optional
-        Receives progress lines.
+        Receives progress lines (called in this process, after each task is stored).
+    seeing_indices : sequence of int, optional
+        Run only these seeing values (ascending indices of the sweep's seeing axis) into a
+        part store; see :func:`merge_parts`. None: the whole sweep.
 
     Returns
     -------
-    ndarray of bool, shape (n_seeing, n_defocus)
+    ndarray of bool, shape (n_seeing of the store, n_defocus)
         The ``done`` flags at the end.
+
+    Raises
+    ------
+    RuntimeError
+        If tasks failed (e.g. dask's ``KilledWorker`` after too many worker deaths). The
+        other tasks are still run and stored; a rerun resumes with the failed ones.
     """
     work_path = Path(work_path)
+    system_path = str(Path(system_path).absolute())
+    bank_path = str(Path(bank_path).absolute())
     report = report or log.info
-    done = open_or_create_work_store(work_path, cfg)
-    todo = task_order(cfg, [(int(i), int(j)) for i, j in zip(*np.nonzero(~done), strict=True)])
+    rows = _check_seeing_indices(cfg, seeing_indices)
+    done = open_or_create_work_store(work_path, cfg, seeing_indices)
+    row_of = {int(i): k for k, i in enumerate(rows)}
+    todo = task_order(
+        cfg, [(int(rows[k]), int(j)) for k, j in zip(*np.nonzero(~done), strict=True)]
+    )
     if max_tasks is not None:
         todo = todo[:max_tasks]
     total = done.size
-    report(
-        f"sweep: {int(done.sum())}/{total} tasks done, {len(todo)} to run on {n_workers} workers"
-    )
     if not todo:
+        report(f"sweep: {int(done.sum())}/{total} tasks done, nothing to run")
         return done
     from dask.distributed import as_completed
 
-    client, cluster = _client(n_workers, cfg["sweep"].get("scheduler_address"))
+    address = scheduler_address(cfg)
+    client, cluster = _client(n_workers, address)
     try:
+        if address:
+            workers = _check_workers(client, [system_path, bank_path])
+            where = f"{workers} workers of the cluster at {address} (now)"
+        else:
+            where = f"{n_workers} local workers"
+        report(f"sweep: {int(done.sum())}/{total} tasks done, {len(todo)} to run on {where}")
+        h = stage_hash(cfg, "sweep")
         futures = [
             client.submit(
                 worker_task,
-                str(system_path),
-                str(bank_path),
+                system_path,
+                bank_path,
                 cfg,
                 i,
                 j,
-                key=f"curvao-sweep-{i}-{j}-{stage_hash(cfg, 'sweep')}",
+                key=f"curvao-sweep-{i}-{j}-{h}",
                 pure=False,
             )
             for i, j in todo
         ]
         t0 = time.perf_counter()
         finished = 0
+        failed: list[str] = []
         for fut in as_completed(futures):
-            i, j, result, seconds = fut.result()
-            write_task(work_path, i, j, result)
-            done[i, j] = True
+            try:
+                # a result lost with its worker after completion ("lost") is recomputed by
+                # the scheduler; result() waits for that
+                i, j, result, seconds = fut.result()
+            except Exception as err:  # the task's own error, KilledWorker, CancelledError
+                why = f"{type(err).__name__}: {err}"
+                failed.append(f"{fut.key}: {why}")
+                report(f"sweep: task {fut.key} failed ({why})")
+                continue
+            write_task(work_path, row_of[i], j, result)
+            done[row_of[i], j] = True
+            fut.release()
             finished += 1
             elapsed = time.perf_counter() - t0
-            eta = elapsed / finished * (len(todo) - finished)
+            left = len(todo) - finished - len(failed)
+            eta = elapsed / finished * left
             report(
                 f"sweep: task seeing[{i}] defocus[{j}] in {seconds:.1f} s; "
                 f"{int(done.sum())}/{total} done, elapsed {elapsed:.0f} s, eta {eta:.0f} s"
@@ -343,11 +491,19 @@ def run_sweep(
         client.close()
         if cluster is not None:
             cluster.close()
+    if failed:
+        raise RuntimeError(
+            f"{len(failed)} sweep tasks failed (the {finished} others are stored in "
+            f"{work_path}; rerun to resume):\n  " + "\n  ".join(failed)
+        )
     return done
 
 
 def finalize(work_path: str | Path, out_path: str | Path, cfg: dict) -> xr.Dataset:
-    """Copy a complete work store into the final sweep store (atomic) and return it."""
+    """Copy a complete work store into the final sweep store (atomic) and return it.
+
+    A part work store (see ``seeing_indices`` of :func:`run_sweep`) gives a part store.
+    """
     from .store import open_store, provenance, write_store
 
     ds = xr.open_zarr(str(work_path), consolidated=False).load()
@@ -357,3 +513,81 @@ def finalize(work_path: str | Path, out_path: str | Path, cfg: dict) -> xr.Datas
     ds.attrs.update(provenance(cfg, "sweep"))
     write_store(ds, out_path)
     return open_store(out_path)
+
+
+# ---------------------------------------------------------------------------
+# parts: the sweep split by seeing (Snakemake, sweep.split = seeing)
+
+
+def part_labels(cfg: dict) -> list[str]:
+    """File-name labels of the per-seeing parts: zero-padded seeing indices ("00", "01" ...)."""
+    n_seeing = sweep_axes(cfg)[0].size
+    width = max(2, len(str(n_seeing - 1)))
+    return [f"{i:0{width}d}" for i in range(n_seeing)]
+
+
+def merge_parts(part_paths: Sequence[str | Path], out_path: str | Path, cfg: dict) -> xr.Dataset:
+    """Combine finished part stores into the sweep store a single run writes.
+
+    Each part must come from this configuration's sweep (same ``stage_hash``), be complete
+    and cover its ``seeing_indices``; together the parts must cover every seeing value once.
+    The values are copied unchanged into a work store of the whole sweep, which is then
+    finalized as an unsplit run is (:func:`finalize`), so the result equals that run's
+    store bit for bit; the provenance attributes record the configuration and time of the
+    merge.
+
+    Parameters
+    ----------
+    part_paths : sequence of path
+        Part stores (any order).
+    out_path : path
+        The sweep store to write (atomically).
+    cfg : dict
+        Validated configuration.
+
+    Returns
+    -------
+    xarray.Dataset
+        The merged store, opened lazily.
+    """
+    from .store import open_store
+
+    seeing, defocus, gains = sweep_axes(cfg)
+    want = stage_hash(cfg, "sweep")
+    owner: dict[int, str] = {}
+    parts = []
+    for path in part_paths:
+        ds = open_store(path)
+        rows = ds.attrs.get("seeing_indices")
+        if ds.attrs.get("stage") != "sweep" or ds.attrs.get("stage_hash") != want:
+            raise ValueError(f"{path}: not a part of this configuration's sweep")
+        if rows is None:
+            raise ValueError(f"{path}: a whole sweep store, not a part (no seeing_indices)")
+        if not bool(ds["done"].all()):
+            raise ValueError(f"{path}: part store with unfinished tasks")
+        if not (
+            np.array_equal(ds["seeing"].values, seeing[rows])
+            and np.array_equal(ds["defocus"].values, defocus)
+            and np.array_equal(ds["gain"].values, gains)
+        ):
+            raise ValueError(f"{path}: coordinates differ from the configured sweep axes")
+        for i in rows:
+            if i in owner:
+                raise ValueError(f"seeing[{i}] is in both {owner[i]} and {path}")
+            owner[int(i)] = str(path)
+        parts.append((rows, ds))
+    missing = sorted(set(range(seeing.size)) - set(owner))
+    if missing:
+        raise ValueError(f"no part store holds seeing indices {missing}")
+    out_path = Path(out_path)
+    out_path.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(prefix=f".{out_path.name}.merge-", dir=out_path.parent) as d:
+        work = Path(d) / "sweep.zarr"
+        open_or_create_work_store(work, cfg)
+        for rows, ds in parts:
+            values = {name: ds[name].values for name in RESULT_VARIABLES}
+            for k, i in enumerate(rows):
+                for j in range(defocus.size):
+                    write_task(work, int(i), j, {n: v[k, j] for n, v in values.items()})
+            ds.close()
+        return finalize(work, out_path, cfg)
