@@ -122,6 +122,16 @@ adaptive:                      # Sec. 4: the defocus adjusted during the loop (k
       initial_seeing_arcsec: 1.6  # Fig. 6: defocus determined when the seeing is 1.6"
       magnitudes: [5.0, 9.0, 11.0]  # Fig. 6: black, magenta, blue
       figure: 6
+    faint_aperture:            # Fig. 6 again with YAO's photon budget: the zero point per telescope
+      sequence: random         #   aperture (2.5e4 photons/frame at mag 5 and 1 kHz) instead of per m^2
+      low_arcsec: 0.1          #   (Table 1), which leaves photon noise negligible even at mag 11;
+      high_arcsec: 1.8         #   our addition, to show what each convention gives
+      steps: 14
+      seed_offset: 0
+      initial_seeing_arcsec: 1.6
+      magnitudes: [5.0, 9.0, 11.0]
+      figure: null
+      zero_point_per: aperture # optional per-scenario override of source.zero_point_per
     # recorded:                # a recorded seeing file (no recording ships with curvao), e.g.:
     #   sequence: file
     #   path: data/dimm.dat    # relative to the directory Snakemake runs in, or absolute

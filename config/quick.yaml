@@ -27,3 +27,4 @@ adaptive:
     rising: {steps: 6}         # 0.2, 0.44, ..., 1.4"
     random: {steps: 6}
     faint: {steps: 6}
+    faint_aperture: {steps: 6}

@@ -40,3 +40,4 @@ adaptive:
     rising: {steps: 3, start_arcsec: 0.4, stop_arcsec: 1.0, initial_seeing_arcsec: 0.4}
     random: {steps: 3}
     faint: {steps: 3, magnitudes: [5.0, 11.0]}
+    faint_aperture: {steps: 3, magnitudes: [11.0]}

@@ -140,7 +140,8 @@ def test_fig3_draws_the_sequences_and_the_recording(cfg):
     ax = fig.axes[0]
     step_s = cfg["adaptive"]["iterations_per_seeing"] / cfg["adaptive"]["rate_hz"]
     stairs = list(ax.patches)
-    assert len(stairs) == 3  # rising, random, faint (its magnitudes share one sequence)
+    # one sequence per configured scenario (the magnitudes of one scenario share it)
+    assert len(stairs) == len(cfg["adaptive"]["scenarios"])
     values, edges, _ = stairs[0].get_data()
     np.testing.assert_allclose(values, ds.sel(scenario="rising").seeing_step.values)
     np.testing.assert_allclose(edges, np.arange(4) * step_s)

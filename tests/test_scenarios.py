@@ -184,8 +184,9 @@ def test_required_screen_columns_of_the_paper_run():
 def test_scenarios_expand_per_magnitude_with_the_initial_step(cfg):
     runs = S.expand_scenarios(cfg)
     names = [r.name for r in runs]
-    assert names == ["rising", "random", "faint_m5", "faint_m11"]
-    rising, random, faint5, faint11 = runs
+    assert names == ["rising", "random", "faint_m5", "faint_m11", "faint_aperture"]
+    rising, random, faint5, faint11, aperture = runs
+    assert aperture.zero_point_per == "aperture" and faint11.zero_point_per is None
     assert rising.steps == pytest.approx((0.4, 0.7, 1.0))
     assert random.steps[0] == 0.15 and faint5.steps[0] == 1.6
     # same seed offset: the same draws after the first step, reproducibly
@@ -364,3 +365,17 @@ def test_snakemake_plans_the_sec4_targets(tmp_path):
         [*cmd, str(bad)], capture_output=True, text=True, timeout=120, check=False
     )
     assert proc.returncode != 0 and "adaptive.controller.window" in proc.stdout + proc.stderr
+
+
+def test_per_scenario_zero_point_convention(cfg, stores, stage_stores):
+    """A scenario may use YAO's per-aperture zero point: 1/area of Table 1's photons."""
+    from curvao.simulate import photon_noise
+
+    _, system = stores
+    table = photon_noise(system, 11.0)
+    yao = photon_noise(S.with_zero_point(system, "aperture"), 11.0)
+    assert yao.star_photons == pytest.approx(table.star_photons / system.pupil_area)
+    assert S.with_zero_point(system, None) is system
+    ds = open_store(stage_stores / "adaptive.zarr").load()
+    conv = dict(zip(ds["scenario"].values, ds["zero_point_per"].values, strict=True))
+    assert conv["faint_aperture"] == "aperture" and conv["faint_m11"] == "m2"

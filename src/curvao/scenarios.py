@@ -336,6 +336,14 @@ def _voltage_limit(cfg: Mapping) -> float:
     )
 
 
+def with_zero_point(system: System, zero_point_per: str | None) -> System:
+    """The system with another photon-budget convention (``None``: unchanged)."""
+    if zero_point_per is None:
+        return system
+    source = {**system.cfg["source"], "zero_point_per": zero_point_per}
+    return dataclasses.replace(system, cfg={**system.cfg, "source": source})
+
+
 def _loop(
     system: System,
     sensor: CurvatureSensor,
@@ -345,9 +353,11 @@ def _loop(
     magnitude: float | None,
     seed: np.random.SeedSequence,
     controller=None,
+    zero_point_per: str | None = None,
 ) -> LoopResult:
     cfg = system.cfg
     n = int(seeing_series.size)
+    budget = with_zero_point(system, zero_point_per)
     return run_closed_loop(
         sensor,
         cmat,
@@ -358,7 +368,7 @@ def _loop(
         discard=min(int(cfg["loop"]["discard_iterations"]), n - 1),
         delay_frames=int(cfg["loop"]["delay_frames"]),
         wavelength_ratio=system.sensing_wavelength / system.science_wavelength,
-        noise=photon_noise(system, magnitude),
+        noise=photon_noise(budget, magnitude),
         rng=np.random.default_rng(seed),
         voltage_limit=_voltage_limit(cfg),
         keep_voltages=False,
@@ -629,6 +639,9 @@ class Scenario:
         Paper figure drawn from the scenario.
     recording : tuple of (tuple, tuple) or None
         For a file: the recorded (time [s], seeing [arcsec]) samples.
+    zero_point_per : str or None
+        Photon-budget convention of this run ("m2" or "aperture"); None: the
+        configuration's ``source.zero_point_per``.
     """
 
     name: str
@@ -639,6 +652,7 @@ class Scenario:
     initial_seeing: float
     figure: int | None = None
     recording: tuple[tuple[float, ...], tuple[float, ...]] | None = None
+    zero_point_per: str | None = None
 
 
 def scenario_steps(
@@ -701,6 +715,7 @@ def expand_scenarios(cfg: Mapping) -> list[Scenario]:
                     initial_seeing=float(steps[0]),
                     figure=None if spec["figure"] is None else int(spec["figure"]),
                     recording=recording,
+                    zero_point_per=spec.get("zero_point_per"),
                 )
             )
     names = [s.name for s in out]
@@ -881,6 +896,7 @@ def run_scenario(
         scenario.magnitude,
         _scenario_seed(int(cfg["seed"]), scenario.name, mode),
         controller=controller,
+        zero_point_per=scenario.zero_point_per,
     )
     if controller is None:
         defocus = np.full(n, plan.initial_defocus)
@@ -1075,6 +1091,17 @@ def make_adaptive_dataset(
             "scenario",
             np.array([s.sequence for s in scenarios], dtype=object),
             {"units": "1", "long_name": "kind of seeing sequence"},
+        ),
+        "zero_point_per": (
+            "scenario",
+            np.array(
+                [s.zero_point_per or str(cfg["source"]["zero_point_per"]) for s in scenarios],
+                dtype=object,
+            ),
+            {
+                "units": "1",
+                "long_name": "photon-budget convention of the zero point (m2, aperture)",
+            },
         ),
         "figure": (
             "scenario",
