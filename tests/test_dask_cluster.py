@@ -26,11 +26,9 @@ import numpy as np
 import pytest
 import xarray as xr
 
-from curvao.bank import gather_bank, make_bank_entry
-from curvao.config import config_hash, defocus_values, load_config, stage_hash, sweep_axes
-from curvao.store import provenance, write_store
+from curvao.config import config_hash, load_config, stage_hash, sweep_axes
 from curvao.sweep import finalize, run_sweep
-from curvao.system import System, make_system_dataset
+from paper_system import write_system_and_bank
 
 REPO = Path(__file__).resolve().parents[1]
 STARTUP_S = 30  # limit for the scheduler file and for both workers to connect
@@ -43,13 +41,7 @@ def stores(tmp_path_factory):
     cfg = load_config(REPO / "config/config.yaml", REPO / "config/test.yaml")
     cfg["sweep"]["seeing_arcsec"]["num"] = 4
     root = tmp_path_factory.mktemp("cluster")
-    ds = make_system_dataset(cfg)
-    ds.attrs.update(provenance(cfg, "system"))
-    write_store(ds, root / "system.zarr")
-    system = System.from_dataset(ds, cfg)
-    bank = gather_bank([make_bank_entry(system, cfg, float(d)) for d in defocus_values(cfg)])
-    bank.attrs.update(provenance(cfg, "bank"))
-    write_store(bank, root / "bank.zarr")
+    write_system_and_bank(cfg, root)
     return cfg, root
 
 

@@ -19,14 +19,13 @@ import xarray as xr
 
 from curvao import scenarios as S
 from curvao.adaptive import eq5_abscissa
-from curvao.bank import gather_bank, make_bank_entry
 from curvao.config import ConfigError, defocus_values, load_config, sweep_axes
 from curvao.fits import fit_through_origin
 from curvao.seeing import SeeingFileError
 from curvao.simulate import turbulence_sequence
 from curvao.store import open_store, provenance, write_store
-from curvao.system import System, make_system_dataset
 from curvao.units import ARCSEC, seeing_to_r0
+from paper_system import write_system_and_bank
 
 REPO = Path(__file__).resolve().parents[1]
 TEST_CONFIG = REPO / "config" / "test.yaml"
@@ -58,13 +57,7 @@ def synthetic_fits(cfg: dict, l0=None, g0=None, k2: float = 0.7) -> xr.Dataset:
 def stores(cfg, tmp_path_factory):
     """System, bank and synthetic fits stores of the test configuration."""
     root = tmp_path_factory.mktemp("adaptive")
-    ds = make_system_dataset(cfg)
-    ds.attrs.update(provenance(cfg, "system"))
-    write_store(ds, root / "system.zarr")
-    system = System.from_dataset(ds, cfg)
-    bank = gather_bank([make_bank_entry(system, cfg, float(d)) for d in defocus_values(cfg)])
-    bank.attrs.update(provenance(cfg, "bank"))
-    write_store(bank, root / "bank.zarr")
+    system = write_system_and_bank(cfg, root)
     write_store(synthetic_fits(cfg), root / "fits.zarr")
     return root, system
 

@@ -9,9 +9,7 @@ import numpy as np
 import pytest
 import xarray as xr
 
-from curvao.bank import gather_bank, make_bank_entry
-from curvao.config import defocus_values, load_config, sweep_axes
-from curvao.store import provenance, write_store
+from curvao.config import load_config, sweep_axes
 from curvao.sweep import (
     finalize,
     loop_summary,
@@ -19,7 +17,7 @@ from curvao.sweep import (
     run_sweep,
     scheduler_address,
 )
-from curvao.system import System, make_system_dataset
+from paper_system import write_system_and_bank
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -29,13 +27,7 @@ def stores(tmp_path_factory):
     """System and bank stores of the tiny test configuration."""
     cfg = load_config(REPO / "config/config.yaml", REPO / "config/test.yaml")
     root = tmp_path_factory.mktemp("sweep")
-    ds = make_system_dataset(cfg)
-    ds.attrs.update(provenance(cfg, "system"))
-    write_store(ds, root / "system.zarr")
-    system = System.from_dataset(ds, cfg)
-    bank = gather_bank([make_bank_entry(system, cfg, float(d)) for d in defocus_values(cfg)])
-    bank.attrs.update(provenance(cfg, "bank"))
-    write_store(bank, root / "bank.zarr")
+    write_system_and_bank(cfg, root)
     return cfg, root
 
 

@@ -39,4 +39,6 @@ def prepare(smk, threads: int | None = None, echo: bool = False) -> logging.Logg
         handlers.append(logging.StreamHandler(sys.stderr))
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s", handlers=handlers)
     logging.captureWarnings(True)
+    # dask's scheduler and nanny chatter would bury the progress lines of the stages
+    logging.getLogger("distributed").setLevel(logging.WARNING)
     return logging.getLogger("curvao")

@@ -2,19 +2,17 @@
 
 if __name__ == "__main__":
     smk = snakemake  # noqa: F821 (injected by Snakemake)
+    from curvao.rulescript import prepare
+
+    log = prepare(smk)
 
     import matplotlib
 
     matplotlib.use("Agg")
 
-    import logging
-
     from curvao import store
     from curvao.figures import save_figure
     from curvao.figures_adaptive import description, plot_fig3, plot_scenario_figure
-
-    logging.basicConfig(filename=smk.log[0], level=logging.INFO, format="%(asctime)s %(message)s")
-    logging.captureWarnings(True)
 
     number = int(smk.params.figure)
     ds = store.open_store(smk.input.adaptive)
@@ -26,4 +24,4 @@ if __name__ == "__main__":
         smk.output.pdf,
         metadata={"Title": f"curvao: paper Fig. {number}", "Description": text},
     )
-    logging.getLogger("curvao").info("wrote %s and %s (%s)", smk.output.png, smk.output.pdf, text)
+    log.info("wrote %s and %s (%s)", smk.output.png, smk.output.pdf, text)

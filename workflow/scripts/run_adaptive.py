@@ -1,26 +1,18 @@
 """Snakemake script of rule ``adaptive``: the Sec. 4 scenarios, adjusted and held."""
 
-import os
-
 if __name__ == "__main__":
     smk = snakemake  # noqa: F821 (injected by Snakemake)
-    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-        os.environ[var] = "1"  # one BLAS thread per loop (dask workers inherit this)
+    from curvao.rulescript import prepare
+
+    # one BLAS thread per loop (dask workers inherit the environment)
+    prepare(smk, threads=1, echo=True)
 
     import logging
-    import sys
     import time
 
     from curvao import store
     from curvao.scenarios import run_adaptive_stage
 
-    logging.basicConfig(
-        level=logging.INFO,
-        format="%(asctime)s %(message)s",
-        handlers=[logging.FileHandler(smk.log[0]), logging.StreamHandler(sys.stderr)],
-    )
-    logging.captureWarnings(True)
-    logging.getLogger("distributed").setLevel(logging.WARNING)
     log = logging.getLogger("curvao.scenarios")
 
     start = time.perf_counter()

@@ -8,11 +8,7 @@ if __name__ == "__main__":
     # one BLAS thread per dask worker (LocalCluster workers inherit the environment)
     log = prepare(smk, threads=1, echo=True)
 
-    import logging
-
     from curvao import sweep
-
-    logging.getLogger("distributed").setLevel(logging.WARNING)
 
     index = smk.params.seeing_index
     sweep.run_sweep(
