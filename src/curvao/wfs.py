@@ -35,6 +35,7 @@ import numpy as np
 import scipy.fft as sfft
 import scipy.sparse as sp
 
+from .fft import FresnelFFT
 from .pupil import embed, make_subaperture_map
 
 FAST_SIZES = tuple(
@@ -188,13 +189,13 @@ class CurvatureSensor:
             (np.ones(flat_box.size, dtype=np.float32), (self.collect_label, flat_box)),
             shape=(self.n_sub, self.box_size**2),
         )
-        # reusable work arrays (allocating 6 MB per call costs ~3 ms in page faults)
-        self._workspace = (
-            np.zeros((self.n * self.n,), dtype=np.complex64),
-            np.empty(self.n_pupil, dtype=np.complex64),
-            np.empty((2, self.n, self.n), dtype=np.complex64),
-            np.conj(self.transfer),
-        )
+        # work arrays and FFT plans, made once (allocating 6 MB per call costs ~3 ms in
+        # page faults); the transforms are unnormalised, so 1/n^2 goes into H here
+        self._fft = FresnelFFT(self.n)
+        scale = np.float32(1.0 / self.n**2)
+        self._pupil_values = np.empty(self.n_pupil, dtype=np.complex64)
+        self._h_plus = (self.transfer * scale).astype(np.complex64)
+        self._h_minus = np.conj(self._h_plus)
 
     @property
     def n_pupil(self) -> int:
@@ -226,18 +227,19 @@ class CurvatureSensor:
         return out.reshape(*batch, 2, self.n_sub)
 
     def _one(self, ph: np.ndarray, out: np.ndarray) -> None:
-        """Both planes of one field, on preallocated work arrays."""
-        n, o, b = self.n, self.box_offset, self.box_size
-        field, pupil_values, both, conj_transfer = self._workspace
+        """Both planes of one field, on the engine's work arrays."""
+        o, b = self.box_offset, self.box_size
+        fft = self._fft
+        pupil_values = self._pupil_values
         re_im = pupil_values.view(np.float32).reshape(-1, 2)
         # exp(i phi) via cos/sin into the real/imaginary parts: ~10x faster than np.exp
         np.cos(ph, out=re_im[:, 0])
         np.sin(ph, out=re_im[:, 1])
-        field[self.pupil_index] = pupil_values
-        spec = sfft.fft2(field.reshape(n, n), workers=1)
-        np.multiply(spec, self.transfer, out=both[0])
-        np.multiply(spec, conj_transfer, out=both[1])
-        planes = sfft.ifft2(both, workers=1, overwrite_x=True)
+        fft.field.reshape(-1)[self.pupil_index] = pupil_values
+        spec = fft.forward()
+        np.multiply(spec, self._h_plus, out=fft.planes_in[0])
+        np.multiply(spec, self._h_minus, out=fft.planes_in[1])
+        planes = fft.inverse()
         box = planes[:, o : o + b, o : o + b]
         inten = (box.real**2 + box.imag**2).reshape(2, -1)
         out[0] = self.collector @ inten[0]

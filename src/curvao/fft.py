@@ -1,0 +1,221 @@
+"""FFT engines for the curvature sensor: FFTW plans with kept wisdom, or scipy.fft.
+
+The sensor needs, per field, one forward 2-D transform of the pupil field and
+one inverse transform of the two defocused spectra. Both are unnormalised here
+(the sensor folds ``1 / n^2`` into its transfer function), on work arrays the
+engine owns, so an iteration allocates nothing.
+
+Backends
+--------
+``fftw`` (pyFFTW, the default where it is installed)
+    Plans made once per grid size. FFTW picks a plan by timing candidates
+    (``FFTW_PATIENT`` by default): at 400 px that is 0.46 ms per complex64
+    transform on this project's reference machine against 0.95 ms for
+    scipy's pocketfft. Different plans round differently, so the chosen
+    plans ("wisdom") are written to a file and every later process on the
+    machine reuses them: the same configuration and seed then give the same
+    numbers with any number of workers, and on every rerun. A new machine
+    plans afresh, which changes results at the float32 rounding level.
+``scipy``
+    ``scipy.fft`` (pocketfft), deterministic, no plans.
+
+Environment
+-----------
+``CURVAO_FFT``
+    ``auto`` (default: ``fftw`` if pyFFTW imports, else ``scipy``), ``fftw`` or ``scipy``.
+``CURVAO_FFTW_PLANNER``
+    ``estimate``, ``measure``, ``patient`` (default) or ``exhaustive``.
+``CURVAO_FFTW_WISDOM``
+    Wisdom file; default ``$XDG_CACHE_HOME/curvao/fftw-wisdom-<machine>.json``
+    (``~/.cache`` when unset). Planning holds a lock on ``<file>.lock``, so
+    concurrent processes plan each size once.
+"""
+
+from __future__ import annotations
+
+import base64
+import contextlib
+import hashlib
+import json
+import os
+import platform
+from pathlib import Path
+
+import numpy as np
+import scipy.fft as sfft
+
+BACKENDS = ("auto", "fftw", "scipy")
+PLANNERS = ("estimate", "measure", "patient", "exhaustive")
+
+
+def backend_name(requested: str | None = None) -> str:
+    """Resolve the FFT backend (``"fftw"`` or ``"scipy"``).
+
+    Parameters
+    ----------
+    requested : str, optional
+        ``"auto"``, ``"fftw"`` or ``"scipy"``; default ``$CURVAO_FFT`` or ``"auto"``.
+    """
+    name = (requested or os.environ.get("CURVAO_FFT") or "auto").strip().lower()
+    if name not in BACKENDS:
+        raise ValueError(f"CURVAO_FFT={name!r}: allowed are {', '.join(BACKENDS)}")
+    if name == "scipy":
+        return "scipy"
+    try:
+        import pyfftw  # noqa: F401
+    except ImportError as exc:
+        if name == "fftw":
+            raise ImportError("CURVAO_FFT=fftw needs pyFFTW (pip install pyfftw)") from exc
+        return "scipy"
+    return "fftw"
+
+
+def planner() -> str:
+    """FFTW planner effort from ``$CURVAO_FFTW_PLANNER`` (default ``"patient"``)."""
+    name = os.environ.get("CURVAO_FFTW_PLANNER", "patient").strip().lower()
+    if name not in PLANNERS:
+        raise ValueError(f"CURVAO_FFTW_PLANNER={name!r}: allowed are {', '.join(PLANNERS)}")
+    return name
+
+
+def machine_key() -> str:
+    """Short hash of what FFTW plans depend on: CPU model and features, FFTW build."""
+    import pyfftw
+
+    cpu = ""
+    with contextlib.suppress(OSError):
+        text = Path("/proc/cpuinfo").read_text()
+        lines = [ln for ln in text.splitlines() if ln.startswith(("model name", "flags"))]
+        cpu = "\n".join(sorted(set(lines)))
+    ident = "|".join([platform.machine(), platform.processor(), cpu, pyfftw.__version__])
+    return hashlib.sha256(ident.encode()).hexdigest()[:12]
+
+
+def wisdom_file() -> Path:
+    """Where FFTW wisdom is kept (see the module docstring)."""
+    env = os.environ.get("CURVAO_FFTW_WISDOM")
+    if env:
+        return Path(env).expanduser()
+    cache = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
+    return cache / "curvao" / f"fftw-wisdom-{machine_key()}.json"
+
+
+def _read_wisdom(path: Path) -> tuple[bytes, ...] | None:
+    try:
+        doc = json.loads(path.read_text())
+        return tuple(base64.b64decode(w) for w in doc["wisdom"])
+    except FileNotFoundError:
+        return None
+    except (ValueError, KeyError, TypeError) as exc:
+        raise ValueError(
+            f"FFTW wisdom file {path} is malformed ({exc}); delete it to plan afresh"
+        ) from exc
+
+
+def _write_wisdom(path: Path, wisdom: tuple[bytes, ...]) -> None:
+    import pyfftw
+
+    doc = {
+        "pyfftw": pyfftw.__version__,
+        "machine": machine_key(),
+        "wisdom": [base64.b64encode(w).decode() for w in wisdom],
+    }
+    tmp = path.with_name(path.name + f".tmp{os.getpid()}")
+    tmp.write_text(json.dumps(doc))
+    os.replace(tmp, path)
+
+
+@contextlib.contextmanager
+def _locked(path: Path):
+    import fcntl
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path.with_name(path.name + ".lock"), "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
+
+
+def wisdom_digest() -> str:
+    """SHA-256 prefix of the wisdom this process plans with ("" for the scipy backend)."""
+    if backend_name() != "fftw":
+        return ""
+    import pyfftw
+
+    return hashlib.sha256(b"".join(pyfftw.export_wisdom())).hexdigest()[:12]
+
+
+class FresnelFFT:
+    """Work arrays and transforms of one ``n x n`` sensor grid.
+
+    Attributes
+    ----------
+    field : ndarray, complex64 (n, n)
+        Pupil field; the caller writes the pupil pixels, the rest stays zero.
+    planes_in : ndarray, complex64 (2, n, n)
+        The two defocused spectra, written by the caller before :meth:`inverse`.
+    backend : str
+        ``"fftw"`` or ``"scipy"``.
+    """
+
+    def __init__(self, n: int, backend: str | None = None) -> None:
+        self.n = int(n)
+        self.backend = backend_name(backend)
+        if self.backend == "fftw":
+            self._plan_fftw()
+        else:
+            self.field = np.zeros((n, n), dtype=np.complex64)
+            self.planes_in = np.empty((2, n, n), dtype=np.complex64)
+
+    def _plan_fftw(self) -> None:
+        import pyfftw
+
+        n = self.n
+        empty = pyfftw.empty_aligned
+        self.field = empty((n, n), dtype=np.complex64)
+        self.spectrum = empty((n, n), dtype=np.complex64)
+        self.planes_in = empty((2, n, n), dtype=np.complex64)
+        self.planes = empty((2, n, n), dtype=np.complex64)
+        effort = f"FFTW_{planner().upper()}"
+        path = wisdom_file()
+        with _locked(path):
+            stored = _read_wisdom(path)
+            if stored is not None:
+                pyfftw.import_wisdom(stored)
+            before = pyfftw.export_wisdom()
+            # planning overwrites the arrays, so it comes before any data
+            self._forward = pyfftw.FFTW(
+                self.field, self.spectrum, axes=(0, 1), flags=(effort,), threads=1
+            )
+            self._inverse = pyfftw.FFTW(
+                self.planes_in,
+                self.planes,
+                axes=(1, 2),
+                direction="FFTW_BACKWARD",
+                flags=(effort, "FFTW_DESTROY_INPUT"),
+                threads=1,
+                normalise_idft=False,
+            )
+            after = pyfftw.export_wisdom()
+            if after != before or stored is None:
+                _write_wisdom(path, after)
+        self.field[...] = 0
+
+    def forward(self) -> np.ndarray:
+        """Unnormalised forward transform of :attr:`field` (a work array: copy to keep)."""
+        if self.backend == "fftw":
+            self._forward.execute()
+            return self.spectrum
+        return sfft.fft2(self.field, workers=1)
+
+    def inverse(self) -> np.ndarray:
+        """Unnormalised inverse transform of :attr:`planes_in`, shape (2, n, n).
+
+        :attr:`planes_in` may be overwritten.
+        """
+        if self.backend == "fftw":
+            self._inverse.execute()
+            return self.planes
+        return sfft.ifft2(self.planes_in, norm="forward", workers=1, overwrite_x=True)
