@@ -22,8 +22,9 @@ def test_engine_matches_numpy_fft(backend, n):
     spec = eng.forward().copy()
     ref = np.fft.fft2(x.astype(np.complex128))
     assert np.abs(spec - ref).max() < 1e-5 * np.abs(ref).max()
+    assert np.array_equal(eng.planes[0], spec)  # the spectrum lands in the first plane
     y = rng.standard_normal((2, n, n)) + 1j * rng.standard_normal((2, n, n))
-    eng.planes_in[...] = y
+    eng.planes[...] = y
     back = eng.inverse()
     ref_inv = np.fft.ifft2(y, axes=(1, 2)) * n * n  # the engine does not normalise
     assert np.abs(back - ref_inv).max() < 1e-5 * np.abs(ref_inv).max()
@@ -62,8 +63,7 @@ eng = FresnelFFT(n, backend="fftw")
 rng = np.random.default_rng(0)
 eng.field[...] = np.exp(1j * rng.standard_normal((n, n)))
 s = eng.forward()
-eng.planes_in[0] = s * s
-eng.planes_in[1] = s
+eng.planes[1] = s * s
 print(hashlib.sha256(eng.inverse().tobytes()).hexdigest())
 """
 

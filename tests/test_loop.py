@@ -9,8 +9,8 @@ import pytest
 
 from curvao.bank import make_bank_entry
 from curvao.imaging import psf
-from curvao.loop import run_closed_loop, strehl_on_axis
-from curvao.simulate import run_loop
+from curvao.loop import run_closed_loop, run_closed_loops, strehl_on_axis, variance
+from curvao.simulate import run_loop, run_loops
 from paper_system import paper_config, paper_system
 
 
@@ -125,3 +125,47 @@ def test_diverging_loop_is_stopped_early_when_asked():
     assert full.aborted_at is None and stop.aborted_at == first + 10
     np.testing.assert_array_equal(stop.residual_rms[: first + 10], full.residual_rms[: first + 10])
     assert np.all(np.isnan(stop.residual_rms[first + 10 :]))
+
+
+def test_lockstep_loops_equal_separate_loops():
+    """Gains run in lockstep (shared turbulence, one mirror product) give each loop's own
+    numbers; a diverging member leaves the batch without disturbing the others."""
+    rng = np.random.default_rng(7)
+    ppv = rng.normal(size=(6, 50))
+    sensor = LinearSensor(matrix=ppv.copy(), n_pupil=50)
+    cm = np.linalg.inv(ppv @ ppv.T)
+    drift = rng.normal(size=(60, 50))
+
+    def turb(t):
+        return (drift[t] * 0.3 - (rng_v @ ppv)).astype(np.float32)
+
+    rng_v = rng.normal(size=6)
+    gains = [0.3, 2.5, 0.8]
+    together = run_closed_loops(
+        sensor, cm, ppv, turb, gains, iterations=60, abort_ratio=10.0, keep_voltages=True
+    )
+    for g, res in zip(gains, together, strict=True):
+        alone = run_closed_loop(sensor, cm, ppv, turb, g, iterations=60, abort_ratio=10.0)
+        assert res.aborted_at == alone.aborted_at
+        np.testing.assert_allclose(res.residual_rms, alone.residual_rms, rtol=1e-5)
+        np.testing.assert_allclose(res.voltages, alone.voltages, rtol=1e-5, atol=1e-6)
+        assert res.strehl == pytest.approx(alone.strehl, rel=1e-5)
+    assert together[1].aborted_at is not None and together[0].aborted_at is None
+
+
+def test_lockstep_paper_loops_match_single_loops():
+    """The sweep's lockstep run against run_loop, with photon noise, on the paper's system."""
+    cfg = paper_config()
+    system = paper_system()
+    cm = make_bank_entry(system, cfg, 0.6)["command_matrix"].values
+    gains = [0.3, 0.6]
+    together = run_loops(system, cm, 0.8, 0.6, gains, iterations=120)
+    for g, res in zip(gains, together, strict=True):
+        alone = run_loop(system, cm, 0.8, 0.6, g, iterations=120)
+        assert res.strehl == pytest.approx(alone.strehl, abs=2e-3)
+        np.testing.assert_allclose(res.residual_rms, alone.residual_rms, rtol=2e-2)
+
+
+def test_variance_matches_numpy():
+    x = (np.random.default_rng(0).normal(size=40000) * 3 + 50).astype(np.float32)
+    assert variance(x) == pytest.approx(np.var(x.astype(np.float64)), rel=1e-5)

@@ -3,7 +3,11 @@
 The sensor needs, per field, one forward 2-D transform of the pupil field and
 one inverse transform of the two defocused spectra. Both are unnormalised here
 (the sensor folds ``1 / n^2`` into its transfer function), on work arrays the
-engine owns, so an iteration allocates nothing.
+engine owns, so an iteration allocates nothing: the forward transform writes the
+spectrum into the first of the two planes, and the inverse works in place. Three
+grids in all (7.7 MB at 400 px), small enough to stay in the cache next to the
+mirror's influence matrix, which a separate spectrum and out-of-place inverse
+(12.8 MB) did not.
 
 Backends
 --------
@@ -154,20 +158,27 @@ class FresnelFFT:
     ----------
     field : ndarray, complex64 (n, n)
         Pupil field; the caller writes the pupil pixels, the rest stays zero.
-    planes_in : ndarray, complex64 (2, n, n)
-        The two defocused spectra, written by the caller before :meth:`inverse`.
+    planes : ndarray, complex64 (2, n, n)
+        :meth:`forward` leaves the spectrum in ``planes[0]``; the caller writes the two
+        defocused spectra, and :meth:`inverse` turns them into the two fields.
     backend : str
-        ``"fftw"`` or ``"scipy"``.
+        ``"fftw"``, ``"scipy"`` or ``"cupy"`` (when ``xp`` is CuPy).
     """
 
-    def __init__(self, n: int, backend: str | None = None) -> None:
+    def __init__(self, n: int, backend: str | None = None, xp=np) -> None:
         self.n = int(n)
+        self.xp = xp
+        if xp is not np:  # CuPy: cuFFT, with cupy's own plan cache
+            self.backend = "cupy"
+            self.field = xp.zeros((n, n), dtype=np.complex64)
+            self.planes = xp.empty((2, n, n), dtype=np.complex64)
+            return
         self.backend = backend_name(backend)
         if self.backend == "fftw":
             self._plan_fftw()
         else:
             self.field = np.zeros((n, n), dtype=np.complex64)
-            self.planes_in = np.empty((2, n, n), dtype=np.complex64)
+            self.planes = np.empty((2, n, n), dtype=np.complex64)
 
     def _plan_fftw(self) -> None:
         import pyfftw
@@ -175,8 +186,6 @@ class FresnelFFT:
         n = self.n
         empty = pyfftw.empty_aligned
         self.field = empty((n, n), dtype=np.complex64)
-        self.spectrum = empty((n, n), dtype=np.complex64)
-        self.planes_in = empty((2, n, n), dtype=np.complex64)
         self.planes = empty((2, n, n), dtype=np.complex64)
         effort = f"FFTW_{planner().upper()}"
         path = wisdom_file()
@@ -187,14 +196,14 @@ class FresnelFFT:
             before = pyfftw.export_wisdom()
             # planning overwrites the arrays, so it comes before any data
             self._forward = pyfftw.FFTW(
-                self.field, self.spectrum, axes=(0, 1), flags=(effort,), threads=1
+                self.field, self.planes[0], axes=(0, 1), flags=(effort,), threads=1
             )
             self._inverse = pyfftw.FFTW(
-                self.planes_in,
+                self.planes,
                 self.planes,
                 axes=(1, 2),
                 direction="FFTW_BACKWARD",
-                flags=(effort, "FFTW_DESTROY_INPUT"),
+                flags=(effort,),
                 threads=1,
                 normalise_idft=False,
             )
@@ -204,18 +213,21 @@ class FresnelFFT:
         self.field[...] = 0
 
     def forward(self) -> np.ndarray:
-        """Unnormalised forward transform of :attr:`field` (a work array: copy to keep)."""
+        """Unnormalised forward transform of :attr:`field` into ``planes[0]``, returned."""
         if self.backend == "fftw":
             self._forward.execute()
-            return self.spectrum
-        return sfft.fft2(self.field, workers=1)
+        elif self.backend == "cupy":
+            self.planes[0] = self.xp.fft.fft2(self.field)
+        else:
+            self.planes[0] = sfft.fft2(self.field, workers=1)
+        return self.planes[0]
 
     def inverse(self) -> np.ndarray:
-        """Unnormalised inverse transform of :attr:`planes_in`, shape (2, n, n).
-
-        :attr:`planes_in` may be overwritten.
-        """
+        """Unnormalised inverse transform of both :attr:`planes`, in place; returned."""
         if self.backend == "fftw":
             self._inverse.execute()
-            return self.planes
-        return sfft.ifft2(self.planes_in, norm="forward", workers=1, overwrite_x=True)
+        elif self.backend == "cupy":
+            self.planes[...] = self.xp.fft.ifft2(self.planes, norm="forward")
+        else:
+            self.planes[...] = sfft.ifft2(self.planes, norm="forward", workers=1)
+        return self.planes

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import kernels
 from .wfs import CurvatureSensor, noisy_signal
 
 
@@ -88,8 +89,22 @@ def strehl_on_axis(phase: np.ndarray, wavelength_ratio: float) -> float:
     wavelength_ratio : float
         ``lambda_S / lambda_I`` (phase scaling to the imaging wavelength).
     """
-    p = phase * wavelength_ratio
+    if isinstance(phase, np.ndarray) and phase.dtype == np.float32:
+        if kernels.max_abs(phase) * wavelength_ratio <= kernels.SINCOS_LIMIT:
+            c, s = kernels.strehl_sums(phase, wavelength_ratio)
+            return (c / phase.size) ** 2 + (s / phase.size) ** 2
+    p = phase * np.float32(wavelength_ratio)
     return float(np.mean(np.cos(p)) ** 2 + np.mean(np.sin(p)) ** 2)
+
+
+def variance(x: np.ndarray) -> float:
+    """Spatial variance of a float32 vector: mean removed, then one dot product.
+
+    Two passes instead of ``np.var``'s four, accumulated by BLAS in float32; against
+    ``np.var`` in float64 the relative difference is ~1e-6 for the loop's phases.
+    """
+    d = x - x.mean()
+    return float(d @ d) / x.size
 
 
 def run_closed_loop(
@@ -161,67 +176,140 @@ def run_closed_loop(
     -------
     LoopResult
     """
+    return run_closed_loops(
+        sensor,
+        cmat,
+        phase_per_volt,
+        turbulence,
+        [gain],
+        iterations,
+        discard=discard,
+        delay_frames=delay_frames,
+        wavelength_ratio=wavelength_ratio,
+        noise=noise,
+        rngs=None if rng is None else [rng],
+        voltage_limit=voltage_limit,
+        keep_voltages=keep_voltages,
+        progress=progress,
+        controller=controller,
+        abort_ratio=abort_ratio,
+        abort_after=abort_after,
+    )[0]
+
+
+def run_closed_loops(
+    sensor: CurvatureSensor,
+    cmat: np.ndarray,
+    phase_per_volt: np.ndarray,
+    turbulence: Callable[[int], np.ndarray],
+    gains,
+    iterations: int,
+    discard: int = 0,
+    delay_frames: int = 0,
+    wavelength_ratio: float = 1.0,
+    noise: PhotonNoise | None = None,
+    rngs: list[np.random.Generator] | None = None,
+    voltage_limit: float = np.inf,
+    keep_voltages: bool = True,
+    progress: Callable[[int, int], None] | None = None,
+    controller: Callable[[int, np.ndarray], tuple[CurvatureSensor, np.ndarray] | None]
+    | None = None,
+    abort_ratio: float | None = None,
+    abort_after: int = 10,
+) -> list[LoopResult]:
+    """Closed loops at several gains that see the same turbulence, run in lockstep.
+
+    Each loop is exactly :func:`run_closed_loop` at its gain, with its own noise
+    generator (``rngs[k]``); what they share is computed once per iteration: the
+    turbulent phase and its rms, and the mirror phases of all loops as one
+    matrix product (the influence matrix, 12 MB at the paper's size, is then read
+    once per iteration instead of once per loop). A loop that diverges
+    (``abort_ratio``) leaves the batch. Parameters as :func:`run_closed_loop`;
+    ``controller`` needs a single gain.
+
+    Returns
+    -------
+    list of LoopResult, one per gain
+    """
+    gains = [float(g) for g in gains]
+    n_loop = len(gains)
+    if n_loop == 0:
+        raise ValueError("at least one gain is needed")
     if not 0 <= discard < iterations:
         raise ValueError(f"discard ({discard}) must lie in [0, iterations={iterations})")
-    if noise is not None and rng is None:
-        raise ValueError("photon noise needs a random generator")
+    if noise is not None and (rngs is None or len(rngs) != n_loop):
+        raise ValueError("photon noise needs one random generator per loop")
+    if controller is not None and n_loop != 1:
+        raise ValueError("a controller drives a single loop; pass one gain")
     n_act = cmat.shape[0]
-    ppv = np.asarray(phase_per_volt, dtype=np.float32)
+    xp = getattr(sensor, "xp", np)  # NumPy, or CuPy for a sensor on the GPU
+    ppv = xp.asarray(phase_per_volt, dtype=np.float32)
     cm = np.asarray(cmat, dtype=np.float64)
-    volts = np.zeros(n_act)
-    pending: deque[np.ndarray] = deque(np.zeros(n_act) for _ in range(delay_frames))
-    strehl = np.empty(iterations)
-    res_rms = np.empty(iterations)
-    turb_rms = np.empty(iterations)
-    mirror_var = np.empty(iterations)
-    history = np.empty((iterations, n_act), dtype=np.float32) if keep_voltages else None
-    aborted_at = None
-    runaway = 0
+    volts = np.zeros((n_loop, n_act))
+    pending = [deque(np.zeros(n_act) for _ in range(delay_frames)) for _ in range(n_loop)]
+    strehl = np.empty((n_loop, iterations))
+    res_rms = np.empty((n_loop, iterations))
+    turb_rms = np.empty((n_loop, iterations))
+    mirror_var = np.empty((n_loop, iterations))
+    history = np.empty((n_loop, iterations, n_act), dtype=np.float32) if keep_voltages else None
+    aborted_at: list[int | None] = [None] * n_loop
+    runaway = np.zeros(n_loop, dtype=int)
+    active = list(range(n_loop))
     for t in range(iterations):
         if controller is not None:
-            switch = controller(t, mirror_var[:t])
+            switch = controller(t, mirror_var[0, :t])
             if switch is not None:
                 sensor, cm = switch[0], np.asarray(switch[1], dtype=np.float64)
-        phi_turb = turbulence(t)
-        mirror = volts.astype(np.float32) @ ppv
-        residual = phi_turb + mirror
-        mirror_var[t] = np.var(mirror)
-        if history is not None:
-            history[t] = volts
-        turb_rms[t] = np.std(phi_turb)
-        res_rms[t] = np.std(residual)
-        strehl[t] = strehl_on_axis(residual, wavelength_ratio)
-        if noise is None:
-            s = sensor.signal(residual)
-        else:
-            planes = sensor.intensities(residual)
-            s = noisy_signal(planes, sensor.n_pupil, noise.star_photons, noise.sky_photons, rng)
-        update = -gain * (cm @ s)
-        if delay_frames:
-            pending.append(update)
-            update = pending.popleft()
-        volts = np.clip(volts + update, -voltage_limit, voltage_limit)
+        phi_turb = xp.asarray(turbulence(t))
+        turb_sd = np.sqrt(variance(phi_turb))
+        mirrors = xp.asarray(volts[active].astype(np.float32)) @ ppv
+        for row, k in enumerate(active):
+            mirror = mirrors[row]
+            residual = phi_turb + mirror
+            mirror_var[k, t] = variance(mirror)
+            if history is not None:
+                history[k, t] = volts[k]
+            turb_rms[k, t] = turb_sd
+            res_rms[k, t] = np.sqrt(variance(residual))
+            strehl[k, t] = strehl_on_axis(residual, wavelength_ratio)
+            if noise is None:
+                s = sensor.signal(residual)
+            else:
+                planes = sensor.intensities(residual)
+                s = noisy_signal(
+                    planes, sensor.n_pupil, noise.star_photons, noise.sky_photons, rngs[k]
+                )
+            update = -gains[k] * (cm @ s)
+            if delay_frames:
+                pending[k].append(update)
+                update = pending[k].popleft()
+            volts[k] = np.clip(volts[k] + update, -voltage_limit, voltage_limit)
+            if abort_ratio is not None:
+                runaway[k] = runaway[k] + 1 if res_rms[k, t] > abort_ratio * turb_sd else 0
+                if runaway[k] >= abort_after and t + 1 < iterations:
+                    aborted_at[k] = t + 1
+                    strehl[k, t + 1 :] = np.mean(strehl[k, t + 1 - abort_after : t + 1])
+                    for series in (res_rms, turb_rms, mirror_var):
+                        series[k, t + 1 :] = np.nan
+                    if history is not None:
+                        history[k, t + 1 :] = np.nan
+        active = [k for k in active if aborted_at[k] is None]
         if progress is not None:
             progress(t + 1, iterations)
-        if abort_ratio is not None:
-            runaway = runaway + 1 if res_rms[t] > abort_ratio * turb_rms[t] else 0
-            if runaway >= abort_after and t + 1 < iterations:
-                aborted_at = t + 1
-                strehl[t + 1 :] = np.mean(strehl[t + 1 - abort_after : t + 1])
-                for series in (res_rms, turb_rms, mirror_var):
-                    series[t + 1 :] = np.nan
-                if history is not None:
-                    history[t + 1 :] = np.nan
-                break
-    if aborted_at is not None and progress is not None:
+        if not active:
+            break
+    if progress is not None and t + 1 < iterations:
         progress(iterations, iterations)
-    return LoopResult(
-        strehl=float(np.mean(strehl[discard:])),  # aborted tail: filled with ~0 above
-        strehl_series=strehl,
-        residual_rms=res_rms,
-        turbulence_rms=turb_rms,
-        mirror_variance=mirror_var,
-        voltages=history,
-        discard=discard,
-        aborted_at=aborted_at,
-    )
+    return [
+        LoopResult(
+            strehl=float(np.mean(strehl[k, discard:])),  # aborted tail: filled above
+            strehl_series=strehl[k],
+            residual_rms=res_rms[k],
+            turbulence_rms=turb_rms[k],
+            mirror_variance=mirror_var[k],
+            voltages=None if history is None else history[k],
+            discard=discard,
+            aborted_at=aborted_at[k],
+        )
+        for k in range(n_loop)
+    ]

@@ -7,7 +7,7 @@ from collections.abc import Callable
 import numpy as np
 
 from . import dm, turbulence
-from .loop import LoopResult, PhotonNoise, run_closed_loop
+from .loop import LoopResult, PhotonNoise, run_closed_loop, run_closed_loops
 from .system import System
 from .units import seeing_to_r0
 from .wfs import CurvatureSensor, photon_budget
@@ -126,5 +126,49 @@ def run_loop(
         voltage_limit=limit,
         keep_voltages=keep_voltages,
         progress=progress,
+        abort_ratio=abort_ratio,
+    )
+
+
+def run_loops(
+    system: System,
+    cmat: np.ndarray,
+    seeing_arcsec: float,
+    defocus_m: float,
+    gains,
+    iterations: int | None = None,
+    seed: int | None = None,
+    sensor: CurvatureSensor | None = None,
+    abort_ratio: float | None = None,
+) -> list[LoopResult]:
+    """Closed loops at several gains of one (seeing, defocus), in lockstep.
+
+    Each loop has the noise seed :func:`run_loop` would give it and sees the same
+    turbulence; see :func:`curvao.loop.run_closed_loops` for what is shared.
+    Voltage histories are not kept.
+    """
+    cfg = system.cfg
+    n_it = int(cfg["loop"]["iterations"] if iterations is None else iterations)
+    discard = min(int(cfg["loop"]["discard_iterations"]), n_it - 1)
+    seed = int(cfg["seed"] if seed is None else seed)
+    sensor = system.sensor(defocus_m) if sensor is None else sensor
+    limit = dm.voltage_limit(
+        float(cfg["dm"]["min_curvature_radius_m"]), float(cfg["dm"]["laplacian_per_volt"])
+    )
+    gains = [float(g) for g in gains]
+    return run_closed_loops(
+        sensor,
+        cmat,
+        system.phase_per_volt(),
+        turbulence_sequence(system, seeing_arcsec),
+        gains,
+        iterations=n_it,
+        discard=discard,
+        delay_frames=int(cfg["loop"]["delay_frames"]),
+        wavelength_ratio=system.sensing_wavelength / system.science_wavelength,
+        noise=photon_noise(system),
+        rngs=[np.random.default_rng(loop_seed(seed, seeing_arcsec, defocus_m, g)) for g in gains],
+        voltage_limit=limit,
+        keep_voltages=False,
         abort_ratio=abort_ratio,
     )

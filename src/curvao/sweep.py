@@ -1,10 +1,11 @@
 """The Sec. 3 sweep: one closed loop per (seeing, defocus, gain), run as dask tasks.
 
 Work is split into one task per (seeing, defocus): the task builds the sensor
-once and runs the loops of every gain. Results go into a *work store* (a Zarr
-store filled with NaN and a ``done`` flag per task) as tasks finish, each task
-into its own chunks, data first and the flag last. Restarting the sweep reopens
-the work store, keeps every task whose flag is set, and runs only the others:
+once and runs the loops of every gain in lockstep (they share the turbulence and
+one mirror product per iteration, :func:`curvao.loop.run_closed_loops`). Results go
+into a *work store* (a Zarr store filled with NaN and a ``done`` flag per task) as
+tasks finish, each task into its own chunks, data first and the flag last. Restarting
+the sweep reopens the work store, keeps every task whose flag is set, and runs only the others:
 because every loop draws its noise from a seed derived from the master seed and
 its own (seeing, defocus, gain), the result does not depend on which tasks ran
 before an interruption, on their order, or on the number of workers. When all
@@ -41,7 +42,7 @@ import xarray as xr
 
 from .bank import select_defocus
 from .config import config_hash, stage_hash, sweep_axes
-from .simulate import run_loop
+from .simulate import run_loops
 from .system import System
 
 log = logging.getLogger("curvao.sweep")
@@ -100,22 +101,17 @@ def run_task(
     system: System, cmat: np.ndarray, seeing: float, defocus: float, gains: np.ndarray
 ) -> dict[str, np.ndarray]:
     """All gains of one (seeing, defocus): arrays of shape (n_gain,) per variable."""
-    sensor = system.sensor(defocus)
     ratio = float(system.cfg["sweep"]["divergence_ratio"])
     abort = system.cfg["sweep"].get("abort_ratio")
-    rows = []
-    for g in gains:
-        res = run_loop(
-            system,
-            cmat,
-            seeing,
-            defocus,
-            float(g),
-            sensor=sensor,
-            keep_voltages=False,
-            abort_ratio=None if abort is None else float(abort),
-        )
-        rows.append(loop_summary(res, ratio))
+    results = run_loops(
+        system,
+        cmat,
+        seeing,
+        defocus,
+        gains,
+        abort_ratio=None if abort is None else float(abort),
+    )
+    rows = [loop_summary(res, ratio) for res in results]
     return {k: np.array([r[k] for r in rows]) for k in RESULT_VARIABLES}
 
 

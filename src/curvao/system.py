@@ -15,6 +15,7 @@ import numpy as np
 import xarray as xr
 
 from . import dm, turbulence
+from .backend import array_module
 from .pupil import make_annular_pupil, make_subaperture_map
 from .wfs import CurvatureSensor, make_curvature_sensor
 
@@ -179,10 +180,16 @@ class System:
     pupil: np.ndarray
     influence_pupil: np.ndarray
     screen: np.ndarray
+    device: str = "cpu"
 
     @classmethod
-    def from_dataset(cls, ds: xr.Dataset, cfg: dict) -> System:
-        """Build from a system dataset (see :func:`make_system_dataset`)."""
+    def from_dataset(cls, ds: xr.Dataset, cfg: dict, device: str = "cpu") -> System:
+        """Build from a system dataset (see :func:`make_system_dataset`).
+
+        ``device="gpu"`` puts the sensors' and loops' arrays on a GPU with CuPy
+        (:mod:`curvao.backend`); the default is the CPU.
+        """
+        array_module(device)  # fail here, with the install hint, if it is not available
         pupil = np.asarray(ds["pupil"].values, dtype=bool)
         infl = np.asarray(ds["influence"].values, dtype=np.float32)
         return cls(
@@ -190,6 +197,7 @@ class System:
             pupil=pupil,
             influence_pupil=np.ascontiguousarray(infl[:, pupil]),
             screen=np.asarray(ds["screen"].values, dtype=np.float32),
+            device=device,
         )
 
     @cached_property
@@ -246,4 +254,5 @@ class System:
             g["r_outer"],
             float(w["outer_collection_radius"]),
             grid=w["grid"],
+            xp=array_module(self.device),
         )

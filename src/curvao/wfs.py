@@ -30,11 +30,14 @@ and, at the pupil edge, a term proportional to the outward radial slope.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from types import ModuleType
 
 import numpy as np
 import scipy.fft as sfft
 import scipy.sparse as sp
 
+from . import kernels
+from .backend import to_host
 from .fft import FresnelFFT
 from .pupil import embed, make_subaperture_map
 
@@ -176,6 +179,8 @@ class CurvatureSensor:
     box_offset: int = 0
     box_size: int = 0
     collector: sp.csr_matrix | None = None
+    xp: ModuleType = np
+    compiled: bool | None = None
 
     def __post_init__(self) -> None:
         # Sub-aperture integration as a sparse (n_sub, box^2) matrix acting on the
@@ -191,11 +196,44 @@ class CurvatureSensor:
         )
         # work arrays and FFT plans, made once (allocating 6 MB per call costs ~3 ms in
         # page faults); the transforms are unnormalised, so 1/n^2 goes into H here
-        self._fft = FresnelFFT(self.n)
+        xp = self.xp
+        self._fft = FresnelFFT(self.n, xp=xp)
         scale = np.float32(1.0 / self.n**2)
-        self._pupil_values = np.empty(self.n_pupil, dtype=np.complex64)
-        self._h_plus = (self.transfer * scale).astype(np.complex64)
-        self._h_minus = np.conj(self._h_plus)
+        h_plus = (self.transfer * scale).astype(np.complex64)
+        self._h_plus = xp.asarray(h_plus)
+        self._h_minus = xp.asarray(np.conj(h_plus))
+        # H is separable, exp(-i pi lambda z fy^2) exp(-i pi lambda z fx^2); its first row
+        # (fy = 0) is the 1-D factor. The compiled path multiplies the factors on the fly.
+        self._hx = np.ascontiguousarray(self.transfer[0])
+        self._hy = (self._hx * scale).astype(np.complex64)
+        self._pupil_values = xp.empty(self.n_pupil, dtype=np.complex64)
+        self._pupil_index = xp.asarray(self.pupil_index)
+        self._collector = self.collector
+        if xp is not np:
+            import cupyx.scipy.sparse as xsp
+
+            self._collector = xsp.csr_matrix(self.collector)
+        if self.compiled is None:
+            self.compiled = xp is np
+        if self.compiled:
+            if xp is not np:
+                raise ValueError("the compiled kernels run on NumPy arrays only")
+            self._sin = np.empty(self.n_pupil, dtype=np.float32)
+            self._cos = np.empty(self.n_pupil, dtype=np.float32)
+            grid = np.full(self.n * self.n, -1, dtype=np.int64)
+            grid[self.pupil_index] = 0
+            rows, starts, stops, _ = kernels.label_runs(grid.reshape(self.n, self.n))
+            starts, stops = starts // 2, stops // 2
+            first = np.concatenate([[0], np.cumsum(stops - starts)[:-1]]).astype(np.int64)
+            self._pupil_runs = (rows, starts, stops, first)
+            grid[:] = -1
+            grid[self.collect_index] = self.collect_label
+            self._collect_runs = kernels.label_runs(grid.reshape(self.n, self.n))
+
+    @property
+    def fft_engine(self) -> FresnelFFT:
+        """The FFT engine with this sensor's work arrays and plans."""
+        return self._fft
 
     @property
     def n_pupil(self) -> int:
@@ -216,34 +254,53 @@ class CurvatureSensor:
             Plane ``+z`` first. Units: pupil-pixel intensities, so the whole
             field carries ``n_pupil`` (energy is conserved by the propagation).
         """
-        phase = np.asarray(phase, dtype=np.float32)
+        xp = self.xp
+        phase = xp.asarray(phase, dtype=np.float32)
         batch = phase.shape[:-1]
         flat = phase.reshape(-1, phase.shape[-1])
-        out = np.empty((flat.shape[0], 2, self.n_sub))
+        out = xp.empty((flat.shape[0], 2, self.n_sub), dtype=np.float64)
         # One field at a time: batched FFTs of several fields were measured 40 % slower
         # per field (a 400^2 batch of 10 falls out of cache; one field's work arrays fit).
-        for k, ph in enumerate(flat):
-            self._one(ph, out[k])
-        return out.reshape(*batch, 2, self.n_sub)
+        for k in range(flat.shape[0]):
+            self._one(flat[k], out[k])
+        return to_host(out).reshape(*batch, 2, self.n_sub)
 
     def _one(self, ph: np.ndarray, out: np.ndarray) -> None:
         """Both planes of one field, on the engine's work arrays."""
+        if self.compiled:
+            self._one_compiled(ph, out)
+            return
         o, b = self.box_offset, self.box_size
-        fft = self._fft
+        xp, fft = self.xp, self._fft
         pupil_values = self._pupil_values
         re_im = pupil_values.view(np.float32).reshape(-1, 2)
         # exp(i phi) via cos/sin into the real/imaginary parts: ~10x faster than np.exp
-        np.cos(ph, out=re_im[:, 0])
-        np.sin(ph, out=re_im[:, 1])
-        fft.field.reshape(-1)[self.pupil_index] = pupil_values
+        xp.cos(ph, out=re_im[:, 0])
+        xp.sin(ph, out=re_im[:, 1])
+        fft.field.reshape(-1)[self._pupil_index] = pupil_values
         spec = fft.forward()
-        np.multiply(spec, self._h_plus, out=fft.planes_in[0])
-        np.multiply(spec, self._h_minus, out=fft.planes_in[1])
+        xp.multiply(spec, self._h_minus, out=fft.planes[1])
+        xp.multiply(spec, self._h_plus, out=fft.planes[0])
         planes = fft.inverse()
         box = planes[:, o : o + b, o : o + b]
         inten = (box.real**2 + box.imag**2).reshape(2, -1)
-        out[0] = self.collector @ inten[0]
-        out[1] = self.collector @ inten[1]
+        out[0] = self._collector @ inten[0]
+        out[1] = self._collector @ inten[1]
+
+    def _one_compiled(self, ph: np.ndarray, out: np.ndarray) -> None:
+        """:meth:`_one` with the fused kernels of :mod:`curvao.kernels` (CPU)."""
+        fft = self._fft
+        sin, cos = self._sin, self._cos
+        if kernels.max_abs(ph) <= kernels.SINCOS_LIMIT:
+            kernels.sincos(ph, sin, cos)
+        else:  # a diverged loop: phases of 1e7 rad need a full argument reduction
+            np.sin(ph, out=sin)
+            np.cos(ph, out=cos)
+        kernels.pupil_field(sin, cos, *self._pupil_runs, fft.field.view(np.float32))
+        fft.forward()
+        kernels.split_spectrum(fft.planes, self._hy, self._hx)
+        planes = fft.inverse()
+        kernels.collect_runs(planes.view(np.float32), *self._collect_runs, out)
 
     def signal(self, phase: np.ndarray) -> np.ndarray:
         """Noise-free curvature signal ``(I+ - I-) / (I+ + I-)`` per sub-aperture.
@@ -281,6 +338,8 @@ def make_curvature_sensor(
     outer_collection_radius: float,
     grid: int | str = "auto",
     min_grid: int | None = None,
+    xp: ModuleType = np,
+    compiled: bool | None = None,
 ) -> CurvatureSensor:
     """Build the curvature sensor for one defocus distance.
 
@@ -307,6 +366,11 @@ def make_curvature_sensor(
         Fresnel grid size [pixels]; ``"auto"`` picks :func:`fresnel_grid_size`.
     min_grid : int, optional
         Smallest grid for ``"auto"`` (default: the phase grid).
+    xp : module
+        Array module of the work arrays: NumPy (default) or CuPy.
+    compiled : bool, optional
+        Use the fused Numba kernels (default: with NumPy). ``False`` runs the
+        array-module code that CuPy also runs.
 
     Returns
     -------
@@ -341,6 +405,8 @@ def make_curvature_sensor(
         defocus_m=float(defocus_m),
         z_m=float(z),
         wavelength_m=float(wavelength_m),
+        xp=xp,
+        compiled=compiled,
     )
 
 

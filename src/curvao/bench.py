@@ -1,0 +1,329 @@
+"""Benchmark of the closed loop and the sweep: ``python -m curvao.bench --json``.
+
+Prints one JSON object. Everything is measured in this run, on this machine:
+
+``iter_per_s``
+    Iterations per second of one closed loop (:func:`curvao.simulate.run_loop`) at the
+    paper's size: 220 px pupil, 80 sub-apertures, l = 0.6 m, 0.8" seeing, photon noise,
+    one core.
+``fft_seconds_per_iter``
+    The transforms one iteration needs (one forward, two inverse, on the sensor's grid),
+    timed alone on the sensor's own work arrays.
+``overhead_ratio``
+    Iteration time / ``fft_seconds_per_iter``.
+``baseline_iter_per_s``, ``baseline_ratio``
+    The same loop written the straightforward way (:func:`baseline_loop`) on the same
+    inputs, and ``iter_per_s`` over it. ``baseline_max_strehl_difference`` checks that
+    both compute the same physics: noise-free, they are run side by side and their
+    instantaneous Strehl series compared.
+``sweep_loop_iter_per_s``, ``sweep_parallel_efficiency``
+    Loop iterations per second of the sweep's dask tasks (:func:`curvao.sweep.worker_task`)
+    on a small real sweep, with one worker and with one worker per core; the efficiency
+    is the many-worker throughput over (workers x one-worker throughput).
+``peak_rss_mb``
+    Peak resident memory of this process and of its (finished) worker processes.
+
+``--device gpu`` runs ``iter_per_s`` and ``fft_seconds_per_iter`` with CuPy arrays
+(``pip install -e ".[gpu]"``); the project itself never needs a GPU.
+"""
+
+from __future__ import annotations
+
+import os
+
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import argparse
+import dataclasses
+import json
+import platform
+import resource
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO_CONFIG = Path(__file__).resolve().parents[2] / "config" / "config.yaml"
+
+
+def _default_config() -> dict:
+    from .config import load_config
+
+    if not REPO_CONFIG.exists():
+        raise FileNotFoundError(f"{REPO_CONFIG} not found: run from a curvao checkout")
+    return load_config(REPO_CONFIG)
+
+
+def baseline_loop(system, cmat, seeing, defocus, gain, iterations):
+    """The loop written straightforwardly in NumPy: the reference for speed and numbers.
+
+    complex128 fields, ``np.exp``, the mirror shape summed over the whole Fresnel grid,
+    a fresh ``np.fft`` call per transform (no plans, no shared forward transform),
+    sub-aperture sums by ``np.bincount`` and the Strehl read off a science-image FFT
+    every iteration. No photon noise.
+
+    Returns
+    -------
+    iter_per_s : float
+    strehl : ndarray, shape (iterations,)
+        Instantaneous Strehl at the imaging wavelength.
+    """
+    from .pupil import crop, embed
+    from .simulate import turbulence_sequence
+
+    sensor = system.sensor(defocus)
+    n = sensor.n
+    ratio = system.sensing_wavelength / system.science_wavelength
+    big_pupil = embed(system.pupil, n)
+    infl_full = np.zeros((system.n_act, n, n))
+    infl_full[:, big_pupil] = system.phase_per_volt()
+    h = sensor.transfer.astype(np.complex128)
+    labels = np.full(n * n, -1)
+    labels[sensor.collect_index] = sensor.collect_label
+    sel = labels >= 0
+    turb = turbulence_sequence(system, seeing)
+    volts = np.zeros(system.n_act)
+    m = system.pupil.shape[0]
+    pupil = system.pupil
+    strehl = np.empty(iterations)
+    t0 = time.perf_counter()
+    for t in range(iterations):
+        phi = np.zeros((n, n))
+        phi[big_pupil] = turb(t)
+        phi += np.tensordot(volts, infl_full, axes=1)
+        field = big_pupil * np.exp(1j * phi)
+        planes = [np.abs(np.fft.ifft2(np.fft.fft2(field) * hh)) ** 2 for hh in (h, np.conj(h))]
+        i1 = np.bincount(labels[sel], weights=planes[0].ravel()[sel], minlength=system.n_act)
+        i2 = np.bincount(labels[sel], weights=planes[1].ravel()[sel], minlength=system.n_act)
+        s = (i1 - i2) / (i1 + i2)
+        volts = volts - gain * (cmat @ s)
+        sci = np.zeros((2 * m, 2 * m), dtype=complex)
+        sci[:m, :m] = pupil * np.exp(1j * crop(phi, m) * ratio)
+        image = np.abs(np.fft.fft2(sci)) ** 2
+        strehl[t] = image[0, 0] / pupil.sum() ** 2
+    return iterations / (time.perf_counter() - t0), strehl
+
+
+def time_ffts(sensor, repeats: int = 200) -> float:
+    """Seconds for the transforms of one iteration on the sensor's own engine."""
+    eng = sensor.fft_engine
+    xp = sensor.xp
+    eng.field[...] = 0
+    eng.field.reshape(-1)[sensor.pupil_index] = 1
+    for _ in range(5):
+        eng.forward()
+        eng.planes[...] = 1
+        eng.inverse()
+    _sync(xp)
+    t0 = time.perf_counter()
+    for _ in range(repeats):
+        eng.forward()
+        eng.inverse()
+    _sync(xp)
+    return (time.perf_counter() - t0) / repeats
+
+
+def _sync(xp) -> None:
+    if xp.__name__ == "cupy":
+        xp.cuda.Device().synchronize()
+
+
+def _loop_inputs(cfg: dict, defocus: float, device: str):
+    from .bank import make_bank_entry
+    from .system import System, make_system_dataset
+
+    system = System.from_dataset(make_system_dataset(cfg), cfg, device=device)
+    cmat = make_bank_entry(system, cfg, defocus)["command_matrix"].values
+    return system, cmat
+
+
+def bench_loop(args) -> dict:
+    """Single-loop figures (see the module docstring)."""
+    from .simulate import run_loop
+
+    cfg = _default_config()
+    system, cmat = _loop_inputs(cfg, args.defocus, args.device)
+    sensor = system.sensor(args.defocus)
+    run_loop(system, cmat, args.seeing, args.defocus, args.gain, iterations=20, sensor=sensor)
+    t0 = time.perf_counter()
+    res = run_loop(
+        system,
+        cmat,
+        args.seeing,
+        args.defocus,
+        args.gain,
+        iterations=args.iterations,
+        sensor=sensor,
+        keep_voltages=False,
+    )
+    per_iter = (time.perf_counter() - t0) / args.iterations
+    fft_s = time_ffts(sensor)
+    out = {
+        "device": args.device,
+        "pupil_pixels": int(cfg["telescope"]["pupil_pixels"]),
+        "subapertures": int(system.n_act),
+        "defocus_m": args.defocus,
+        "seeing_arcsec": args.seeing,
+        "gain": args.gain,
+        "fresnel_grid": int(sensor.n),
+        "fft_backend": sensor.fft_engine.backend,
+        "iterations": args.iterations,
+        "iter_per_s": 1.0 / per_iter,
+        "fft_seconds_per_iter": fft_s,
+        "overhead_ratio": per_iter / fft_s,
+        "strehl": res.strehl,
+    }
+    if args.device == "cpu" and args.baseline_iterations > 0:
+        n_base = args.baseline_iterations
+        base_rate, base_strehl = baseline_loop(
+            system, cmat, args.seeing, args.defocus, args.gain, n_base
+        )
+        cfg_quiet = dict(cfg, source=dict(cfg["source"], photon_noise=False))
+        quiet = dataclasses.replace(system, cfg=cfg_quiet)
+        ours = run_loop(quiet, cmat, args.seeing, args.defocus, args.gain, iterations=n_base)
+        out.update(
+            baseline_iter_per_s=base_rate,
+            baseline_ratio=out["iter_per_s"] / base_rate,
+            baseline_max_strehl_difference=float(np.abs(ours.strehl_series - base_strehl).max()),
+        )
+    return out
+
+
+def _sweep_config(iterations: int) -> dict:
+    from .config import load_config
+
+    overrides = {
+        "loop": {"iterations": iterations, "discard_iterations": 50},
+        "bank": {"defocus_m": {"start": 0.6, "stop": 0.7, "step": 0.1}},
+        "sweep": {
+            "seeing_arcsec": {"start": 0.4, "stop": 0.7, "num": 4},
+            "defocus_m": {"start": 0.6, "stop": 0.7, "step": 0.1},
+            "gain": {"start": 0.3, "stop": 0.6, "step": 0.3},
+            "scheduler_address": None,
+        },
+    }
+    return load_config(REPO_CONFIG, overrides=overrides)
+
+
+def _warm_worker(system_path: str, bank_path: str, cfg: dict) -> int:
+    """Load the stores and plan the sensors' FFTs in a worker before the clock starts."""
+    from .config import sweep_axes
+    from .sweep import _worker_inputs
+
+    system, _ = _worker_inputs(system_path, bank_path, cfg)
+    for d in sweep_axes(cfg)[1]:
+        system.sensor(float(d))
+    return os.getpid()
+
+
+def bench_sweep(args) -> dict:
+    """Loop iterations per second of the sweep's tasks, one worker and all workers."""
+    from .bank import gather_bank, make_bank_entry
+    from .config import defocus_values, sweep_axes
+    from .store import provenance, write_store
+    from .sweep import _client, worker_task
+    from .system import System, make_system_dataset
+
+    cfg = _sweep_config(args.sweep_iterations)
+    seeing, defocus, gains = sweep_axes(cfg)
+    tasks = [(i, j) for i in range(seeing.size) for j in range(defocus.size)]
+    loop_iters = len(tasks) * gains.size * int(cfg["loop"]["iterations"])
+    rates = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        root = Path(tmp)
+        ds = make_system_dataset(cfg)
+        ds.attrs.update(provenance(cfg, "system"))
+        write_store(ds, root / "system.zarr")
+        system = System.from_dataset(ds, cfg)
+        bank = gather_bank([make_bank_entry(system, cfg, float(d)) for d in defocus_values(cfg)])
+        bank.attrs.update(provenance(cfg, "bank"))
+        write_store(bank, root / "bank.zarr")
+        paths = (str(root / "system.zarr"), str(root / "bank.zarr"))
+        for workers in sorted({1, args.workers}):
+            client, cluster = _client(workers, None)
+            try:
+                client.run(_warm_worker, *paths, cfg)
+                t0 = time.perf_counter()
+                futures = [
+                    client.submit(worker_task, *paths, cfg, i, j, pure=False) for i, j in tasks
+                ]
+                client.gather(futures)
+                rates[workers] = loop_iters / (time.perf_counter() - t0)
+            finally:
+                client.close()
+                cluster.close()
+    return {
+        "sweep_tasks": len(tasks),
+        "sweep_loops": len(tasks) * int(gains.size),
+        "sweep_iterations_per_loop": int(cfg["loop"]["iterations"]),
+        "sweep_workers": args.workers,
+        "sweep_loop_iter_per_s": rates[args.workers],
+        "sweep_loop_iter_per_s_one_worker": rates[1],
+        "sweep_parallel_efficiency": rates[args.workers] / (args.workers * rates[1]),
+    }
+
+
+def _machine() -> dict:
+    import scipy
+
+    from . import fft
+
+    info = {
+        "processor": platform.processor() or platform.machine(),
+        "cpu_count": os.cpu_count(),
+        "python": sys.version.split()[0],
+        "numpy": np.__version__,
+        "scipy": scipy.__version__,
+        "fft_backend": fft.backend_name(),
+    }
+    if info["fft_backend"] == "fftw":
+        info["fftw_planner"] = fft.planner()
+        info["fftw_wisdom"] = str(fft.wisdom_file())
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                info["cpu_model"] = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return info
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m curvao.bench", description=__doc__.splitlines()[0])
+    p.add_argument("--json", action="store_true", help="print only the JSON object")
+    p.add_argument("--output", help="also write the JSON object to this file")
+    p.add_argument("--device", choices=["cpu", "gpu"], default="cpu")
+    p.add_argument("--iterations", type=int, default=1000, help="loop iterations timed")
+    p.add_argument("--baseline-iterations", type=int, default=100)
+    p.add_argument("--defocus", type=float, default=0.6, help="[m]")
+    p.add_argument("--seeing", type=float, default=0.8, help="[arcsec at 0.5 um]")
+    p.add_argument("--gain", type=float, default=0.5)
+    p.add_argument("--sweep-iterations", type=int, default=300, help="per loop; 0: skip")
+    p.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    args = p.parse_args(argv)
+    say = (lambda *_: None) if args.json else (lambda msg: print(msg, file=sys.stderr))
+    import curvao
+
+    out = {"benchmark": "curvao closed loop and sweep", "curvao_version": curvao.__version__}
+    say("timing one closed loop ...")
+    out.update(bench_loop(args))
+    if args.sweep_iterations > 0 and args.device == "cpu":
+        say("timing a small sweep with 1 and all workers ...")
+        out.update(bench_sweep(args))
+    own = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    kids = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+    out["peak_rss_mb"] = max(own, kids) / 1024.0
+    out["machine"] = _machine()
+    text = json.dumps(out, indent=2)
+    print(text)
+    if args.output:
+        Path(args.output).write_text(text + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,194 @@
+"""Compiled (Numba) inner loops of the sensor and the loop, on the CPU.
+
+Each kernel fuses what NumPy would do in several passes with temporaries:
+
+* :func:`pupil_field`: ``exp(i phi)`` on the pupil pixels, written into the
+  Fresnel grid, with a vectorisable single-precision sine/cosine;
+* :func:`strehl_sums`: ``sum cos(r phi)`` and ``sum sin(r phi)`` (the on-axis Strehl);
+* :func:`split_spectrum`: the two defocused spectra ``S H`` and ``S conj(H)``, in
+  place, from the separable ``H = hy hx`` (no n x n transfer array to read);
+* :func:`collect_runs`: ``|U|^2`` summed over the sub-apertures of both planes, from
+  runs of consecutive pixels of one sub-aperture along the grid rows.
+
+The sine/cosine reduces the argument by a three-part ``pi / 2`` (Cody and Waite)
+and evaluates minimax polynomials on ``[-pi/4, pi/4]`` (the single-precision
+coefficients of the Cephes library); the error is below 2e-7 for
+``|phi| <= SINCOS_LIMIT`` (``tests/test_kernels.py``). Beyond, the callers use
+NumPy's functions (a diverged loop's phases reach 1e7 rad).
+
+Compiled on first use and cached next to the module (``cache=True``).
+"""
+
+from __future__ import annotations
+
+import itertools
+
+import numba
+import numpy as np
+
+SINCOS_LIMIT = 2.0e4
+"""Largest ``|phi|`` [rad] the compiled sine/cosine is used for."""
+
+_TWO_OVER_PI = np.float32(2.0 / np.pi)
+_PIO2_1 = np.float32(1.5703125)
+_PIO2_2 = np.float32(4.837512969970703125e-4)
+_PIO2_3 = np.float32(7.549789948768648e-8)
+_S1, _S2, _S3 = (
+    np.float32(-1.6666654611e-1),
+    np.float32(8.3321608736e-3),
+    np.float32(-1.9515295891e-4),
+)
+_C1, _C2, _C3 = (
+    np.float32(4.166664568298827e-2),
+    np.float32(-1.388731625493765e-3),
+    np.float32(2.443315711809948e-5),
+)
+_HALF = np.float32(0.5)
+_ONE = np.float32(1.0)
+
+
+@numba.njit(inline="always", fastmath=False)
+def _sincos(x):
+    j = np.rint(x * _TWO_OVER_PI)
+    r = ((x - j * _PIO2_1) - j * _PIO2_2) - j * _PIO2_3
+    r2 = r * r
+    s = r + r * r2 * (_S1 + r2 * (_S2 + r2 * _S3))
+    c = _ONE - _HALF * r2 + r2 * r2 * (_C1 + r2 * (_C2 + r2 * _C3))
+    q = np.int32(j)
+    swap = (q & 1) != 0
+    sn = c if swap else s
+    cs = s if swap else c
+    sn = -sn if (q & 2) != 0 else sn
+    cs = -cs if ((q + 1) & 2) != 0 else cs
+    return sn, cs
+
+
+@numba.njit(cache=True)
+def max_abs(x):
+    """``max |x|`` of a float32 vector."""
+    m = np.float32(0.0)
+    for v in x:
+        a = abs(v)
+        m = a if a > m else m
+    return m
+
+
+@numba.njit(cache=True)
+def sincos(x, sin_out, cos_out):
+    """Sine and cosine of a float32 vector (``|x| <= SINCOS_LIMIT``)."""
+    for k in range(x.size):
+        sin_out[k], cos_out[k] = _sincos(x[k])
+
+
+@numba.njit(cache=True)
+def pupil_field(sin, cos, rows, starts, stops, first, field):
+    """Write ``cos + i sin`` into the pupil pixels of the grid, row run by row run.
+
+    (Kept apart from :func:`sincos`: fused, the loop no longer vectorises and is 15x
+    slower.)
+
+    Parameters
+    ----------
+    sin, cos : float32 (n_pupil,)
+        On the pupil pixels in row-major order.
+    rows, starts, stops, first : int64 (n_run,)
+        Run ``k`` covers pixel columns ``starts[k]:stops[k]`` of grid row ``rows[k]``;
+        its first pixel is element ``first[k]`` of ``sin`` and ``cos``.
+    field : float32 (n, 2 n)
+        The complex64 grid viewed as interleaved real/imaginary float32.
+    """
+    for k in range(rows.size):
+        line = field[rows[k]]
+        j0 = first[k] - starts[k]
+        for c in range(starts[k], stops[k]):
+            line[2 * c] = cos[j0 + c]
+            line[2 * c + 1] = sin[j0 + c]
+
+
+@numba.njit(cache=True, fastmath=True)
+def strehl_sums(phase, ratio):
+    """``(sum cos(ratio phase), sum sin(ratio phase))``, accumulated in float64
+    (``|ratio phase| <= SINCOS_LIMIT``)."""
+    c_acc = 0.0
+    s_acc = 0.0
+    r = np.float32(ratio)
+    for k in range(phase.size):
+        sn, cs = _sincos(phase[k] * r)
+        c_acc += cs
+        s_acc += sn
+    return c_acc, s_acc
+
+
+@numba.njit(cache=True)
+def split_spectrum(planes, hy, hx):
+    """The two defocused spectra from the spectrum in ``planes[0]``, in place.
+
+    ``planes[1] = planes[0] * conj(H)`` and then ``planes[0] *= H``, with the
+    separable transfer function ``H[i, j] = hy[i] hx[j]`` (complex64).
+    """
+    n_rows, n_cols = planes.shape[1], planes.shape[2]
+    for i in range(n_rows):
+        a = planes[0, i]
+        b = planes[1, i]
+        y = hy[i]
+        for j in range(n_cols):
+            h = y * hx[j]
+            hr, hi = h.real, h.imag
+            ar, ai = a[j].real, a[j].imag
+            rr = ar * hr
+            ii = ai * hi
+            ri = ar * hi
+            ir = ai * hr
+            a[j] = complex(rr - ii, ri + ir)
+            b[j] = complex(rr + ii, ir - ri)
+
+
+@numba.njit(cache=True, fastmath=True)
+def collect_runs(planes, rows, starts, stops, labels, out):
+    """Sub-aperture sums of ``|U|^2`` for both planes.
+
+    Parameters
+    ----------
+    planes : float32 (2, n, 2 n)
+        The two complex64 planes viewed as interleaved real/imaginary float32.
+    rows, starts, stops, labels : int64 (n_run,)
+        Run ``k`` covers float columns ``starts[k]:stops[k]`` of grid row ``rows[k]``
+        and belongs to sub-aperture ``labels[k]``.
+    out : float64 (2, n_sub)
+        Overwritten with the sums.
+    """
+    out[:] = 0.0
+    for p in range(2):
+        plane = planes[p]
+        for k in range(rows.size):
+            seg = plane[rows[k], starts[k] : stops[k]]
+            acc = np.float32(0.0)
+            for v in seg:
+                acc += v * v
+            out[p, labels[k]] += acc
+
+
+def label_runs(labels: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Runs of equal non-negative labels along the rows of a 2-D label map.
+
+    Returns
+    -------
+    rows, starts, stops, labels : ndarray of int64
+        Float-column bounds (twice the pixel columns: complex data viewed as float32).
+    """
+    n_rows, n_cols = labels.shape
+    padded = np.full((n_rows, n_cols + 2), -1, dtype=np.int64)
+    padded[:, 1:-1] = labels
+    change = padded[:, 1:] != padded[:, :-1]  # boundary before column c (c = 0..n_cols)
+    rows, cols = np.nonzero(change)
+    out_r, out_s, out_e, out_l = [], [], [], []
+    for r in np.unique(rows):
+        edges = cols[rows == r]
+        for a, b in itertools.pairwise(edges):
+            lab = labels[r, a]
+            if lab >= 0:
+                out_r.append(r)
+                out_s.append(2 * a)
+                out_e.append(2 * b)
+                out_l.append(lab)
+    return tuple(np.asarray(v, dtype=np.int64) for v in (out_r, out_s, out_e, out_l))
