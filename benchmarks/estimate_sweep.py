@@ -5,11 +5,11 @@ Usage::
     python benchmarks/estimate_sweep.py [--config config/config.yaml ...] [--iterations 300]
         [--workers 2]
 
-For every defocus of the sweep it times ``--iterations`` closed-loop iterations (one
-core, 0.8" seeing, photon noise as configured) on the automatic Fresnel grid, then
-multiplies by the number of loops and iterations the sweep runs at that defocus and
-divides by the number of workers. Diverged loops stopped early make the real run
-somewhat faster; loops that diverge without being stopped would make it slower.
+For every defocus of the sweep it times one sweep task shortened to ``--iterations``
+(all gains in lockstep, one core, 0.8" seeing, photon noise as configured, diverged loops
+stopped as configured) on the automatic Fresnel grid, then multiplies by the number of
+tasks and iterations the sweep runs at that defocus and divides by the number of
+workers. A measured run is better: ``benchmarks/sweep_timing.yaml``.
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ from pathlib import Path
 
 from curvao.bank import make_bank_entry
 from curvao.config import load_config, sweep_axes
-from curvao.simulate import run_loop
+from curvao.simulate import run_loops
 from curvao.system import System, make_system_dataset
 
 REPO = Path(__file__).resolve().parents[1]
@@ -50,19 +50,12 @@ def main() -> int:
         d = float(d)
         cmat = make_bank_entry(system, cfg, d)["command_matrix"].values
         sensor = system.sensor(d)
-        run_loop(system, cmat, 0.8, d, 0.5, iterations=20, sensor=sensor, keep_voltages=False)
+        abort = cfg["sweep"].get("abort_ratio")
+        kw = dict(sensor=sensor, abort_ratio=None if abort is None else float(abort))
+        run_loops(system, cmat, 0.8, d, gains, iterations=20, **kw)
         t0 = time.perf_counter()
-        run_loop(
-            system,
-            cmat,
-            0.8,
-            d,
-            0.5,
-            iterations=args.iterations,
-            sensor=sensor,
-            keep_voltages=False,
-        )
-        per_it = (time.perf_counter() - t0) / args.iterations
+        run_loops(system, cmat, 0.8, d, gains, iterations=args.iterations, **kw)
+        per_it = (time.perf_counter() - t0) / args.iterations / gains.size
         core_s = per_it * n_it * seeing.size * gains.size
         total += core_s
         rows.append(

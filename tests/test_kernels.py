@@ -32,20 +32,6 @@ def test_label_runs_cover_each_label_once():
     np.testing.assert_array_equal(rebuilt, labels)
 
 
-def test_split_spectrum_matches_outer_product_transfer():
-    rng = np.random.default_rng(1)
-    n = 48
-    spec = (rng.normal(size=(n, n)) + 1j * rng.normal(size=(n, n))).astype(np.complex64)
-    hy = np.exp(1j * rng.normal(size=n)).astype(np.complex64) * np.float32(0.5)
-    hx = np.exp(1j * rng.normal(size=n)).astype(np.complex64)
-    planes = np.empty((2, n, n), dtype=np.complex64)
-    planes[0] = spec
-    kernels.split_spectrum(planes, hy, hx)
-    h = np.outer(hy.astype(complex), hx.astype(complex))
-    np.testing.assert_allclose(planes[0], spec * h, atol=1e-5)
-    np.testing.assert_allclose(planes[1], spec * np.conj(h), atol=1e-5)
-
-
 def test_strehl_kernel_matches_numpy_and_falls_back_for_huge_phases():
     x = (np.random.default_rng(2).normal(size=30_000) * 20).astype(np.float32)
     ref = np.abs(np.exp(1j * x.astype(np.float64) * 0.42).mean()) ** 2
@@ -80,3 +66,23 @@ def test_compiled_sensor_equals_array_module_sensor(defocus):
     np.testing.assert_allclose(a, b, rtol=2e-5)
     flat = fast.intensities(np.zeros(fast.n_pupil))  # unaberrated: the light is collected
     assert flat.sum(axis=-1) == pytest.approx([fast.n_pupil] * 2, rel=0.01)
+
+
+def test_pupil_window_matches_screen_window_path():
+    """The compiled moving-screen phase equals the screen_window path (float64 screen),
+    also across the screen's column edge."""
+    import dataclasses
+
+    from curvao.simulate import turbulence_sequence
+
+    system = paper_system()
+    slow_system = dataclasses.replace(system, screen=system.screen.astype(np.float64))
+    nx = system.screen.shape[1]
+    for start in (0.0, nx - 300.3):
+        fast = turbulence_sequence(system, 0.8, start_px=start)
+        slow = turbulence_sequence(slow_system, 0.8, start_px=start)
+        for t in (0, 7, 500):
+            a, b = fast(t), slow(t)
+            assert a.dtype == np.float32
+            np.testing.assert_allclose(a, b, atol=2e-5 * np.abs(b).max())
+            assert abs(float(a.mean())) < 1e-4 * np.abs(b).max()

@@ -112,7 +112,7 @@ def time_ffts(sensor, repeats: int = 200) -> float:
     eng = sensor.fft_engine
     xp = sensor.xp
     eng.field[...] = 0
-    eng.field.reshape(-1)[sensor.pupil_index] = 1
+    eng.field.reshape(-1)[xp.asarray(sensor.pupil_index)] = 1
     for _ in range(5):
         eng.forward()
         eng.planes[...] = 1

@@ -5,8 +5,8 @@ Each kernel fuses what NumPy would do in several passes with temporaries:
 * :func:`pupil_field`: ``exp(i phi)`` on the pupil pixels, written into the
   Fresnel grid, with a vectorisable single-precision sine/cosine;
 * :func:`strehl_sums`: ``sum cos(r phi)`` and ``sum sin(r phi)`` (the on-axis Strehl);
-* :func:`split_spectrum`: the two defocused spectra ``S H`` and ``S conj(H)``, in
-  place, from the separable ``H = hy hx`` (no n x n transfer array to read);
+* :func:`pupil_window`: the turbulent phase on the pupil pixels of the moving
+  screen window, interpolated, scaled and piston-free in one pass;
 * :func:`collect_runs`: ``|U|^2`` summed over the sub-apertures of both planes, from
   runs of consecutive pixels of one sub-aperture along the grid rows.
 
@@ -119,30 +119,6 @@ def strehl_sums(phase, ratio):
     return c_acc, s_acc
 
 
-@numba.njit(cache=True)
-def split_spectrum(planes, hy, hx):
-    """The two defocused spectra from the spectrum in ``planes[0]``, in place.
-
-    ``planes[1] = planes[0] * conj(H)`` and then ``planes[0] *= H``, with the
-    separable transfer function ``H[i, j] = hy[i] hx[j]`` (complex64).
-    """
-    n_rows, n_cols = planes.shape[1], planes.shape[2]
-    for i in range(n_rows):
-        a = planes[0, i]
-        b = planes[1, i]
-        y = hy[i]
-        for j in range(n_cols):
-            h = y * hx[j]
-            hr, hi = h.real, h.imag
-            ar, ai = a[j].real, a[j].imag
-            rr = ar * hr
-            ii = ai * hi
-            ri = ar * hi
-            ir = ai * hr
-            a[j] = complex(rr - ii, ri + ir)
-            b[j] = complex(rr + ii, ir - ri)
-
-
 @numba.njit(cache=True, fastmath=True)
 def collect_runs(planes, rows, starts, stops, labels, out):
     """Sub-aperture sums of ``|U|^2`` for both planes.
@@ -157,15 +133,69 @@ def collect_runs(planes, rows, starts, stops, labels, out):
     out : float64 (2, n_sub)
         Overwritten with the sums.
     """
+    # (a contiguous slice and a counted loop vectorise; iterating over a row view, or
+    # indexing the flat array directly, measured 2.3-3.4x slower)
     out[:] = 0.0
+    row_len = planes.shape[2]
+    plane_len = planes.shape[1] * row_len
+    flat = planes.ravel()
     for p in range(2):
-        plane = planes[p]
         for k in range(rows.size):
-            seg = plane[rows[k], starts[k] : stops[k]]
+            o = p * plane_len + rows[k] * row_len
+            seg = flat[o + starts[k] : o + stops[k]]
             acc = np.float32(0.0)
-            for v in seg:
-                acc += v * v
+            for j in range(seg.size):
+                acc += seg[j] * seg[j]
             out[p, labels[k]] += acc
+
+
+@numba.njit(cache=True)
+def pupil_window(screen, row0, col0, frac, rows, starts, stops, scale, out):
+    """Piston-free phase on the pupil pixels of a screen window moved by the wind.
+
+    The window's pixel ``(r, c)`` is the screen at row ``row0 + r`` and fractional
+    column ``col0 + frac + c`` (linear interpolation, columns wrapping around), as
+    :func:`curvao.turbulence.screen_window`; times ``scale``; minus the mean over the
+    pupil.
+
+    Parameters
+    ----------
+    screen : float32 (rows, cols)
+    row0, col0 : int
+        First window row; integer part of the first window column (``0 <= col0 < cols``).
+    frac : float
+        Fractional part of the column offset, ``[0, 1)``.
+    rows, starts, stops : int64 (n_run,)
+        Pupil runs in window pixel coordinates (rows, column bounds), row-major.
+    scale : float
+        Phase scale (r0 and wavelength) [rad per screen unit].
+    out : float32 (n_pupil,)
+    """
+    nx = screen.shape[1]
+    f = np.float32(frac)
+    g = np.float32(scale)
+    k = 0
+    total = 0.0
+    for q in range(rows.size):
+        line = screen[row0 + rows[q]]
+        a0 = col0 + starts[q]
+        n = stops[q] - starts[q]
+        if a0 + n + 1 <= nx:
+            for c in range(n):
+                left = line[a0 + c]
+                v = (left + f * (line[a0 + c + 1] - left)) * g
+                out[k + c] = v
+                total += v
+        else:
+            for c in range(n):
+                left = line[(a0 + c) % nx]
+                v = (left + f * (line[(a0 + c + 1) % nx] - left)) * g
+                out[k + c] = v
+                total += v
+        k += n
+    mean = np.float32(total / k)
+    for j in range(k):
+        out[j] -= mean
 
 
 def label_runs(labels: np.ndarray) -> tuple[np.ndarray, ...]:

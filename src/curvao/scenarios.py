@@ -81,7 +81,7 @@ from .bank import select_defocus
 from .config import ConfigError, config_hash, defocus_values
 from .fits import eq4_abscissa, fit_through_origin, require
 from .loop import LoopResult, run_closed_loop
-from .simulate import photon_noise
+from .simulate import moving_window_phase, photon_noise
 from .system import System
 from .units import ARCSEC, seeing_to_r0
 from .wfs import CurvatureSensor
@@ -319,15 +319,8 @@ def seeing_turbulence(
     step = turbulence.shift_per_frame(
         float(cfg["atmosphere"]["wind_speed_m_s"]), float(cfg["loop"]["rate_hz"]), system.dx
     )
-    size = system.pupil.shape[0]
-    pupil, screen = system.pupil, system.screen
-
-    def phase(t: int) -> np.ndarray:
-        window = turbulence.screen_window(screen, start_px + t * step, size)
-        ph = window[pupil].astype(np.float32) * scale[t]
-        return ph - ph.mean()
-
-    return phase
+    window = moving_window_phase(system, step, start_px)
+    return lambda t: window(t, float(scale[t]))
 
 
 def _voltage_limit(cfg: Mapping) -> float:

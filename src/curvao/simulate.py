@@ -6,11 +6,48 @@ from collections.abc import Callable
 
 import numpy as np
 
-from . import dm, turbulence
+from . import dm, kernels, turbulence
 from .loop import LoopResult, PhotonNoise, run_closed_loop, run_closed_loops
 from .system import System
 from .units import seeing_to_r0
 from .wfs import CurvatureSensor, photon_budget
+
+
+def moving_window_phase(
+    system: System, step_px: float, start_px: float = 0.0
+) -> Callable[[int, float], np.ndarray]:
+    """``phase(t, scale)``: piston-free phase on the pupil pixels of the screen window
+    moved by ``start_px + t * step_px`` columns, times ``scale`` [rad per screen unit].
+
+    The window's rows are centred on the screen and its columns linearly interpolated
+    (:func:`curvao.turbulence.screen_window`); float32 screens go through the compiled
+    :func:`curvao.kernels.pupil_window`, which computes the same in one pass.
+    """
+    size = system.pupil.shape[0]
+    pupil = system.pupil
+    screen = system.screen
+    ny, nx = screen.shape
+    if screen.dtype == np.float32 and size <= ny and size < nx:
+        row0 = (ny - size) // 2  # centred rows, as screen_window
+        rows, starts, stops, _ = kernels.label_runs(np.where(pupil, 0, -1))
+        runs = (rows, starts // 2, stops // 2)
+        n_pupil = int(pupil.sum())
+
+        def phase(t: int, scale: float) -> np.ndarray:
+            offset = start_px + t * step_px
+            col0 = int(np.floor(offset))
+            out = np.empty(n_pupil, dtype=np.float32)
+            kernels.pupil_window(screen, row0, col0 % nx, offset - col0, *runs, scale, out)
+            return out
+
+        return phase
+
+    def phase(t: int, scale: float) -> np.ndarray:
+        window = turbulence.screen_window(screen, start_px + t * step_px, size)
+        ph = window[pupil].astype(np.float32) * np.float32(scale)
+        return ph - ph.mean()
+
+    return phase
 
 
 def turbulence_sequence(
@@ -20,24 +57,16 @@ def turbulence_sequence(
 
     The normalised screen is scaled to ``r0`` at the sensing wavelength and
     translated by the wind (``wind_speed / rate`` per frame, sub-pixel linear
-    interpolation); rows are centred on the screen.
+    interpolation); rows are centred on the screen (:func:`moving_window_phase`).
     """
     cfg = system.cfg
     r0 = float(seeing_to_r0(seeing_arcsec, system.sensing_wavelength))
-    scale = np.float32(turbulence.phase_scale(r0, system.dx))
+    scale = float(np.float32(turbulence.phase_scale(r0, system.dx)))
     step = turbulence.shift_per_frame(
         float(cfg["atmosphere"]["wind_speed_m_s"]), float(cfg["loop"]["rate_hz"]), system.dx
     )
-    size = system.pupil.shape[0]
-    pupil = system.pupil
-    screen = system.screen
-
-    def phase(t: int) -> np.ndarray:
-        window = turbulence.screen_window(screen, start_px + t * step, size)
-        ph = window[pupil].astype(np.float32) * scale
-        return ph - ph.mean()
-
-    return phase
+    window = moving_window_phase(system, step, start_px)
+    return lambda t: window(t, scale)
 
 
 def photon_noise(system: System, magnitude: float | None = None) -> PhotonNoise | None:
