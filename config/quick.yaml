@@ -12,8 +12,8 @@ bank:
 imaging:
   exposure_iterations: 200     # frames in the pre-loop long-exposure image (default 500)
 
-# Sweep: 7 seeing x 9 defocus x 3 gains = 189 loops of 1000 iterations, about 15 minutes
-# on 2 cores (about 9 s per loop at the paper's size).
+# Sweep: 7 seeing x 9 defocus x 3 gains = 189 loops of 1000 iterations, about 6.5 minutes
+# on 2 cores (about 4 s per loop at the paper's size).
 sweep:
   seeing_arcsec: {start: 0.2, stop: 1.4, num: 7}   # 0.2, 0.4, ..., 1.4"
   defocus_m: {start: 0.2, stop: 1.8, step: 0.2}
