@@ -199,9 +199,9 @@ def _sweep_config(iterations: int) -> dict:
         "loop": {"iterations": iterations, "discard_iterations": 50},
         "bank": {"defocus_m": {"start": 0.6, "stop": 0.7, "step": 0.1}},
         "sweep": {
-            "seeing_arcsec": {"start": 0.4, "stop": 0.7, "num": 4},
+            "seeing_arcsec": {"start": 0.6, "stop": 0.8, "num": 2},
             "defocus_m": {"start": 0.6, "stop": 0.7, "step": 0.1},
-            "gain": {"start": 0.3, "stop": 0.6, "step": 0.3},
+            "gain": {"start": 0.1, "stop": 1.0, "step": 0.1},  # as the paper's sweep
             "scheduler_address": None,
         },
     }
