@@ -24,15 +24,6 @@ def paper_system() -> System:
 
 def write_system_and_bank(cfg: dict, root: Path) -> System:
     """Build the system and the command-matrix bank of ``cfg`` into ``root`` (two stores)."""
-    from curvao.bank import gather_bank, make_bank_entry
-    from curvao.config import defocus_values
-    from curvao.store import provenance, write_store
+    from curvao.bank import write_system_and_bank as write
 
-    ds = make_system_dataset(cfg)
-    ds.attrs.update(provenance(cfg, "system"))
-    write_store(ds, root / "system.zarr")
-    system = System.from_dataset(ds, cfg)
-    bank = gather_bank([make_bank_entry(system, cfg, float(d)) for d in defocus_values(cfg)])
-    bank.attrs.update(provenance(cfg, "bank"))
-    write_store(bank, root / "bank.zarr")
-    return system
+    return write(cfg, root)

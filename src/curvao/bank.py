@@ -107,3 +107,30 @@ def select_defocus(bank: xr.Dataset, defocus_m: float, tol: float = 1e-6) -> xr.
             f"defocus {defocus_m} m is not in the bank (has {np.round(values, 3).tolist()})"
         )
     return bank.isel(defocus=int(hit[0]))
+
+
+def write_system_and_bank(cfg: dict, root) -> System:
+    """Build the system and every command matrix of ``cfg`` into ``root`` (two stores).
+
+    ``root/system.zarr`` and ``root/bank.zarr``, with provenance: what the ``system``
+    and ``bank`` rules make, in one process (for tests and benchmarks).
+
+    Returns
+    -------
+    System
+    """
+    from pathlib import Path
+
+    from .config import defocus_values
+    from .store import provenance, write_store
+    from .system import make_system_dataset
+
+    root = Path(root)
+    ds = make_system_dataset(cfg)
+    ds.attrs.update(provenance(cfg, "system"))
+    write_store(ds, root / "system.zarr")
+    system = System.from_dataset(ds, cfg)
+    bank = gather_bank([make_bank_entry(system, cfg, float(d)) for d in defocus_values(cfg)])
+    bank.attrs.update(provenance(cfg, "bank"))
+    write_store(bank, root / "bank.zarr")
+    return system

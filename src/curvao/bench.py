@@ -221,11 +221,9 @@ def _warm_worker(system_path: str, bank_path: str, cfg: dict) -> int:
 
 def bench_sweep(args) -> dict:
     """Loop iterations per second of the sweep's tasks, one worker and all workers."""
-    from .bank import gather_bank, make_bank_entry
-    from .config import defocus_values, sweep_axes
-    from .store import provenance, write_store
+    from .bank import write_system_and_bank
+    from .config import sweep_axes
     from .sweep import _client, worker_task
-    from .system import System, make_system_dataset
 
     cfg = _sweep_config(args.sweep_iterations)
     seeing, defocus, gains = sweep_axes(cfg)
@@ -234,13 +232,7 @@ def bench_sweep(args) -> dict:
     rates = {}
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp)
-        ds = make_system_dataset(cfg)
-        ds.attrs.update(provenance(cfg, "system"))
-        write_store(ds, root / "system.zarr")
-        system = System.from_dataset(ds, cfg)
-        bank = gather_bank([make_bank_entry(system, cfg, float(d)) for d in defocus_values(cfg)])
-        bank.attrs.update(provenance(cfg, "bank"))
-        write_store(bank, root / "bank.zarr")
+        write_system_and_bank(cfg, root)
         paths = (str(root / "system.zarr"), str(root / "bank.zarr"))
         for workers in sorted({1, args.workers}):
             client, cluster = _client(workers, None)

@@ -94,6 +94,20 @@ def loop_seed(seed: int, seeing: float, defocus: float, gain: float) -> np.rando
     return np.random.SeedSequence(key)
 
 
+def _loop_settings(
+    system: System, iterations: int | None, seed: int | None
+) -> tuple[int, int, int, float]:
+    """Iterations, discarded iterations, master seed and voltage limit [V] of a loop."""
+    cfg = system.cfg
+    n_it = int(cfg["loop"]["iterations"] if iterations is None else iterations)
+    discard = min(int(cfg["loop"]["discard_iterations"]), n_it - 1)
+    seed = int(cfg["seed"] if seed is None else seed)
+    limit = dm.voltage_limit(
+        float(cfg["dm"]["min_curvature_radius_m"]), float(cfg["dm"]["laplacian_per_volt"])
+    )
+    return n_it, discard, seed, limit
+
+
 def run_loop(
     system: System,
     cmat: np.ndarray,
@@ -132,14 +146,8 @@ def run_loop(
     abort_ratio : float, optional
         Early stop of diverged loops (see :func:`curvao.loop.run_closed_loop`).
     """
-    cfg = system.cfg
-    n_it = int(cfg["loop"]["iterations"] if iterations is None else iterations)
-    discard = min(int(cfg["loop"]["discard_iterations"]), n_it - 1)
-    seed = int(cfg["seed"] if seed is None else seed)
+    n_it, discard, seed, limit = _loop_settings(system, iterations, seed)
     sensor = system.sensor(defocus_m) if sensor is None else sensor
-    limit = dm.voltage_limit(
-        float(cfg["dm"]["min_curvature_radius_m"]), float(cfg["dm"]["laplacian_per_volt"])
-    )
     return run_closed_loop(
         sensor,
         cmat,
@@ -148,7 +156,7 @@ def run_loop(
         gain=gain,
         iterations=n_it,
         discard=discard,
-        delay_frames=int(cfg["loop"]["delay_frames"]),
+        delay_frames=int(system.cfg["loop"]["delay_frames"]),
         wavelength_ratio=system.sensing_wavelength / system.science_wavelength,
         noise=photon_noise(system, magnitude),
         rng=np.random.default_rng(loop_seed(seed, seeing_arcsec, defocus_m, gain)),
@@ -176,14 +184,8 @@ def run_loops(
     turbulence; see :func:`curvao.loop.run_closed_loops` for what is shared.
     Voltage histories are not kept.
     """
-    cfg = system.cfg
-    n_it = int(cfg["loop"]["iterations"] if iterations is None else iterations)
-    discard = min(int(cfg["loop"]["discard_iterations"]), n_it - 1)
-    seed = int(cfg["seed"] if seed is None else seed)
+    n_it, discard, seed, limit = _loop_settings(system, iterations, seed)
     sensor = system.sensor(defocus_m) if sensor is None else sensor
-    limit = dm.voltage_limit(
-        float(cfg["dm"]["min_curvature_radius_m"]), float(cfg["dm"]["laplacian_per_volt"])
-    )
     gains = [float(g) for g in gains]
     return run_closed_loops(
         sensor,
@@ -193,7 +195,7 @@ def run_loops(
         gains,
         iterations=n_it,
         discard=discard,
-        delay_frames=int(cfg["loop"]["delay_frames"]),
+        delay_frames=int(system.cfg["loop"]["delay_frames"]),
         wavelength_ratio=system.sensing_wavelength / system.science_wavelength,
         noise=photon_noise(system),
         rngs=[np.random.default_rng(loop_seed(seed, seeing_arcsec, defocus_m, g)) for g in gains],
