@@ -180,7 +180,8 @@ def test_provenance(cfg):
     before = dt.datetime.now(dt.UTC).replace(microsecond=0)
     prov = store.provenance(cfg)
     after = dt.datetime.now(dt.UTC)
-    assert set(prov) == set(store.PROVENANCE_KEYS)
+    assert set(prov) == {*store.PROVENANCE_KEYS, "fft_backend"}
+    assert prov["fft_backend"].startswith(("pyfftw", "scipy.fft"))
     assert prov["curvao_version"] == curvao.__version__
     assert prov["config_hash"] == config_hash(cfg)
     assert prov["seed"] == cfg["seed"]

@@ -142,13 +142,14 @@ def _locked(path: Path):
             fcntl.flock(lock, fcntl.LOCK_UN)
 
 
-def wisdom_digest() -> str:
-    """SHA-256 prefix of the wisdom this process plans with ("" for the scipy backend)."""
+def describe() -> str:
+    """The FFT back end of this process in words, e.g. ``"pyfftw 0.15.1, patient, wisdom
+    ~/.cache/curvao/fftw-wisdom-1a2b3c4d5e6f.json"`` or ``"scipy.fft"``."""
     if backend_name() != "fftw":
-        return ""
+        return "scipy.fft"
     import pyfftw
 
-    return hashlib.sha256(b"".join(pyfftw.export_wisdom())).hexdigest()[:12]
+    return f"pyfftw {pyfftw.__version__}, {planner()}, wisdom {wisdom_file()}"
 
 
 class FresnelFFT:

@@ -59,8 +59,12 @@ def provenance(cfg: dict, stage: str = "all") -> dict:
         ``curvao_version`` (str), ``config_hash`` (str, :func:`curvao.config.config_hash`),
         ``seed`` (int, the master random seed of ``cfg``) and ``created_utc`` (str, ISO 8601
         UTC time of the call), ``stage`` and ``stage_hash`` (hash of the configuration
-        sections the stage depends on, :func:`curvao.config.stage_hash`).
+        sections the stage depends on, :func:`curvao.config.stage_hash`); and
+        ``fft_backend`` (str, :func:`curvao.fft.describe`: results agree across back ends
+        only to float32 rounding), which older stores may lack.
     """
+    from .fft import describe
+
     return {
         "curvao_version": curvao.__version__,
         "config_hash": config_hash(cfg),
@@ -68,6 +72,7 @@ def provenance(cfg: dict, stage: str = "all") -> dict:
         "created_utc": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
         "stage": stage,
         "stage_hash": stage_hash(cfg, stage),
+        "fft_backend": describe(),
     }
 
 
