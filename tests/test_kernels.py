@@ -26,7 +26,7 @@ def test_label_runs_cover_each_label_once():
     labels = np.array([[-1, 0, 0, 1, -1], [2, 2, -1, -1, 1], [-1, -1, -1, -1, -1]])
     rows, starts, stops, lab = kernels.label_runs(labels)
     rebuilt = np.full(labels.shape, -1)
-    for r, a, b, v in zip(rows, starts // 2, stops // 2, lab, strict=True):
+    for r, a, b, v in zip(rows, starts, stops, lab, strict=True):
         assert np.all(rebuilt[r, a:b] == -1)
         rebuilt[r, a:b] = v
     np.testing.assert_array_equal(rebuilt, labels)

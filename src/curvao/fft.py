@@ -5,9 +5,9 @@ one inverse transform of the two defocused spectra. Both are unnormalised here
 (the sensor folds ``1 / n^2`` into its transfer function), on work arrays the
 engine owns, so an iteration allocates nothing: the forward transform writes the
 spectrum into the first of the two planes, and the inverse works in place. Three
-grids in all (7.7 MB at 400 px), small enough to stay in the cache next to the
-mirror's influence matrix, which a separate spectrum and out-of-place inverse
-(12.8 MB) did not.
+grids in all (3.8 MB at 400 px) instead of six with a separate spectrum and an
+out-of-place inverse (7.7 MB), which leaves more of the cache to the mirror's 12 MB
+influence matrix.
 
 Backends
 --------

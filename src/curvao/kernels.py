@@ -84,8 +84,8 @@ def sincos(x, sin_out, cos_out):
 def pupil_field(sin, cos, rows, starts, stops, first, field):
     """Write ``cos + i sin`` into the pupil pixels of the grid, row run by row run.
 
-    (Kept apart from :func:`sincos`: fused, the loop no longer vectorises and is 15x
-    slower.)
+    (Kept apart from :func:`sincos`: fused, the loop no longer vectorises and the pair
+    is 7x slower, 537 us against 31 + 47 us at the paper's size.)
 
     Parameters
     ----------
@@ -128,7 +128,7 @@ def collect_runs(planes, rows, starts, stops, labels, out):
     planes : float32 (2, n, 2 n)
         The two complex64 planes viewed as interleaved real/imaginary float32.
     rows, starts, stops, labels : int64 (n_run,)
-        Run ``k`` covers float columns ``starts[k]:stops[k]`` of grid row ``rows[k]``
+        Run ``k`` covers pixel columns ``starts[k]:stops[k]`` of grid row ``rows[k]``
         and belongs to sub-aperture ``labels[k]``.
     out : float64 (2, n_sub)
         Overwritten with the sums.
@@ -142,7 +142,7 @@ def collect_runs(planes, rows, starts, stops, labels, out):
     for p in range(2):
         for k in range(rows.size):
             o = p * plane_len + rows[k] * row_len
-            seg = flat[o + starts[k] : o + stops[k]]
+            seg = flat[o + 2 * starts[k] : o + 2 * stops[k]]  # real, imag interleaved
             acc = np.float32(0.0)
             for j in range(seg.size):
                 acc += seg[j] * seg[j]
@@ -204,7 +204,7 @@ def label_runs(labels: np.ndarray) -> tuple[np.ndarray, ...]:
     Returns
     -------
     rows, starts, stops, labels : ndarray of int64
-        Float-column bounds (twice the pixel columns: complex data viewed as float32).
+        Pixel-column bounds: run ``k`` is ``labels[rows[k], starts[k]:stops[k]]``.
     """
     n_rows, n_cols = labels.shape
     padded = np.full((n_rows, n_cols + 2), -1, dtype=np.int64)
@@ -218,7 +218,7 @@ def label_runs(labels: np.ndarray) -> tuple[np.ndarray, ...]:
             lab = labels[r, a]
             if lab >= 0:
                 out_r.append(r)
-                out_s.append(2 * a)
-                out_e.append(2 * b)
+                out_s.append(a)
+                out_e.append(b)
                 out_l.append(lab)
     return tuple(np.asarray(v, dtype=np.int64) for v in (out_r, out_s, out_e, out_l))

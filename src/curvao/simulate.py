@@ -29,8 +29,7 @@ def moving_window_phase(
     ny, nx = screen.shape
     if screen.dtype == np.float32 and size <= ny and size < nx:
         row0 = (ny - size) // 2  # centred rows, as screen_window
-        rows, starts, stops, _ = kernels.label_runs(np.where(pupil, 0, -1))
-        runs = (rows, starts // 2, stops // 2)
+        runs = kernels.label_runs(np.where(pupil, 0, -1))[:3]
         n_pupil = int(pupil.sum())
 
         def phase(t: int, scale: float) -> np.ndarray:

@@ -219,7 +219,6 @@ class CurvatureSensor:
             grid = np.full(self.n * self.n, -1, dtype=np.int64)
             grid[self.pupil_index] = 0
             rows, starts, stops, _ = kernels.label_runs(grid.reshape(self.n, self.n))
-            starts, stops = starts // 2, stops // 2
             first = np.concatenate([[0], np.cumsum(stops - starts)[:-1]]).astype(np.int64)
             self._pupil_runs = (rows, starts, stops, first)
             grid[:] = -1
