@@ -222,8 +222,9 @@ def _warm_worker(system_path: str, bank_path: str, cfg: dict) -> int:
 def bench_sweep(args) -> dict:
     """Loop iterations per second of the sweep's tasks, one worker and all workers."""
     from .bank import write_system_and_bank
+    from .cluster import make_client
     from .config import sweep_axes
-    from .sweep import _client, worker_task
+    from .sweep import worker_task
 
     cfg = _sweep_config(args.sweep_iterations)
     seeing, defocus, gains = sweep_axes(cfg)
@@ -235,7 +236,7 @@ def bench_sweep(args) -> dict:
         write_system_and_bank(cfg, root)
         paths = (str(root / "system.zarr"), str(root / "bank.zarr"))
         for workers in sorted({1, args.workers}):
-            client, cluster = _client(workers, None)
+            client, cluster = make_client(workers)
             try:
                 client.run(_warm_worker, *paths, cfg)
                 t0 = time.perf_counter()

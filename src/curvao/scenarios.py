@@ -78,6 +78,7 @@ import xarray as xr
 from . import dm, imaging, seeing, turbulence
 from .adaptive import DefocusController, eq5_abscissa, snap, windowed_mean
 from .bank import select_defocus
+from .cluster import make_client
 from .config import ConfigError, config_hash, defocus_values
 from .fits import eq4_abscissa, fit_through_origin, require
 from .loop import LoopResult, run_closed_loop
@@ -1225,26 +1226,6 @@ def scenario_task(
     return scenario.name, mode, out, time.perf_counter() - t0
 
 
-def _client(n_workers: int, address: str | None):
-    from dask.distributed import Client, LocalCluster
-
-    for name in list(logging.root.manager.loggerDict):
-        if name.startswith("distributed"):
-            logging.getLogger(name).setLevel(logging.WARNING)
-    address = address or os.environ.get("DASK_SCHEDULER_ADDRESS")
-    if address:
-        log.info("using the dask scheduler at %s", address)
-        return Client(address), None
-    cluster = LocalCluster(
-        n_workers=n_workers,
-        threads_per_worker=1,
-        processes=True,
-        dashboard_address=":0",  # any free port: two stages never clash
-        silence_logs=logging.WARNING,
-    )
-    return Client(cluster), cluster
-
-
 def _run_tasks(
     fn: Callable,
     tasks: Sequence[tuple],
@@ -1268,7 +1249,7 @@ def _run_tasks(
         return results
     from dask.distributed import as_completed
 
-    client, cluster = _client(n_workers, address)
+    client, cluster = make_client(n_workers, address)
     try:
         futures = [client.submit(fn, *args, pure=False) for args in tasks]
         index = {f.key: i for i, f in enumerate(futures)}

@@ -41,6 +41,7 @@ import numpy as np
 import xarray as xr
 
 from .bank import select_defocus
+from .cluster import make_client
 from .config import config_hash, stage_hash, sweep_axes
 from .simulate import run_loops
 from .system import System
@@ -335,28 +336,6 @@ def _check_workers(client, paths: list[str]) -> int:
     return len(replies)
 
 
-def _client(n_workers: int, address: str | None):
-    from dask.distributed import Client, LocalCluster
-
-    # keep the sweep's own progress readable: the scheduler's chatter stays out of the log
-    for name in list(logging.root.manager.loggerDict):
-        if name.startswith("distributed"):
-            logging.getLogger(name).setLevel(logging.WARNING)
-    if address:
-        log.info("using the dask scheduler at %s", address)
-        return Client(address, timeout=60), None
-    cluster = LocalCluster(
-        n_workers=n_workers,
-        threads_per_worker=1,
-        processes=True,
-        # ":0": any free port. With None distributed still binds its HTTP routes to
-        # 8787 and warns when a second sweep (another Snakemake job) holds it.
-        dashboard_address=":0",
-        silence_logs=logging.WARNING,
-    )
-    return Client(cluster), cluster
-
-
 def task_order(cfg: dict, todo: list[tuple[int, int]]) -> list[tuple[int, int]]:
     """Expensive tasks (small defocus: large Fresnel grid) first, for load balance."""
     _, defocus, _ = sweep_axes(cfg)
@@ -437,7 +416,7 @@ def run_sweep(
     from dask.distributed import as_completed
 
     address = scheduler_address(cfg)
-    client, cluster = _client(n_workers, address)
+    client, cluster = make_client(n_workers, address)
     try:
         if address:
             workers = _check_workers(client, [system_path, bank_path])
