@@ -86,3 +86,80 @@ def test_pupil_window_matches_screen_window_path():
             assert a.dtype == np.float32
             np.testing.assert_allclose(a, b, atol=2e-5 * np.abs(b).max())
             assert abs(float(a.mean())) < 1e-4 * np.abs(b).max()
+
+
+def test_mean_variance_removes_the_mean_before_squaring():
+    """Two passes: a large mean (piston) does not swamp a small variance."""
+    rng = np.random.default_rng(4)
+    for mean, sd in ((0.0, 3.0), (100.0, 0.1), (-5e3, 2.0)):
+        x = (mean + sd * rng.normal(size=37_380)).astype(np.float32)
+        m, v = kernels.mean_variance(x)
+        x64 = x.astype(np.float64)
+        assert m == pytest.approx(x64.mean(), rel=1e-6, abs=1e-6)
+        assert v == pytest.approx(x64.var(), rel=1e-5)
+
+
+def test_residual_moments_match_numpy():
+    rng = np.random.default_rng(5)
+    turb = (rng.normal(size=10_001) * 4).astype(np.float32)
+    mirror = (7.0 + rng.normal(size=10_001)).astype(np.float32)
+    res = np.empty_like(turb)
+    m_var, r_mean, r_var = kernels.residual_moments(turb, mirror, res)
+    np.testing.assert_array_equal(res, turb + mirror)
+    assert m_var == pytest.approx(mirror.astype(np.float64).var(), rel=1e-5)
+    assert r_mean == pytest.approx(res.astype(np.float64).mean(), rel=1e-6)
+    assert r_var == pytest.approx(res.astype(np.float64).var(), rel=1e-5)
+
+
+def test_split_planes_equals_the_two_products():
+    rng = np.random.default_rng(6)
+    n = 48
+    spec = (rng.normal(size=(n, n)) + 1j * rng.normal(size=(n, n))).astype(np.complex64)
+    h = np.exp(1j * rng.uniform(0, 2 * np.pi, (n, n))).astype(np.complex64)
+    planes = np.empty((2, n, n), dtype=np.complex64)
+    planes[0] = spec
+    kernels.split_planes(h.view(np.float32), planes.view(np.float32))
+    np.testing.assert_allclose(planes[0], spec * h, rtol=0, atol=1e-6)
+    np.testing.assert_allclose(planes[1], spec * np.conj(h), rtol=0, atol=1e-6)
+
+
+def test_fused_field_equals_sincos_then_scatter():
+    rng = np.random.default_rng(7)
+    grid = np.full((9, 11), -1)
+    grid[2:7, 3:9] = 0
+    grid[4, 5] = -1  # a hole: two runs in one row
+    runs = kernels.label_runs(grid)[:3]
+    first = np.concatenate([[0], np.cumsum(runs[2] - runs[1])[:-1]]).astype(np.int64)
+    ph = (rng.normal(size=int((grid == 0).sum())) * 50).astype(np.float32)
+    s, c = np.empty_like(ph), np.empty_like(ph)
+    kernels.sincos(ph, s, c)
+    a = np.zeros((9, 11), dtype=np.complex64)
+    b = np.zeros((9, 11), dtype=np.complex64)
+    kernels.pupil_field(s, c, *runs, first, a.view(np.float32))
+    kernels.pupil_field_sincos(ph, *runs, first, b.view(np.float32))
+    np.testing.assert_array_equal(a, b)
+    expect = np.zeros((9, 11), dtype=np.complex64)
+    expect[grid == 0] = np.exp(1j * ph.astype(np.float64))
+    np.testing.assert_allclose(a, expect, atol=3e-7)
+
+
+@pytest.mark.parametrize("rows", [1, 2, 3, 4, 5, 10])
+def test_mirror_phases_pads_rows_without_changing_them(rows):
+    from curvao.loop import mirror_phases
+
+    rng = np.random.default_rng(8)
+    ppv = rng.normal(size=(80, 3001)).astype(np.float32)
+    volts = rng.normal(size=(rows, 80))
+    work = np.full((12, 3001), np.nan, dtype=np.float32)
+    got = mirror_phases(volts, ppv, work)
+    assert got.shape == (rows, 3001)
+    np.testing.assert_allclose(got, volts @ ppv.astype(np.float64), rtol=1e-4, atol=1e-4)
+
+
+def test_sensor_measure_with_a_phase_bound_equals_intensities():
+    system = paper_system()
+    sensor = system.sensor(0.6)
+    phase = (np.random.default_rng(9).normal(size=sensor.n_pupil) * 2).astype(np.float32)
+    out = np.empty((2, sensor.n_sub))
+    sensor.measure(phase, out, phase_max=2 * float(np.abs(phase).max()))  # a bound
+    np.testing.assert_array_equal(out, sensor.intensities(phase))

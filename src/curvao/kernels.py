@@ -2,11 +2,15 @@
 
 Each kernel fuses what NumPy would do in several passes with temporaries:
 
-* :func:`pupil_field`: ``exp(i phi)`` on the pupil pixels, written into the
-  Fresnel grid, with a vectorisable single-precision sine/cosine;
+* :func:`pupil_field_sincos`: ``exp(i phi)`` on the pupil pixels, written into the
+  Fresnel grid, with a vectorisable single-precision sine/cosine (:func:`sincos` and
+  :func:`pupil_field` are its two halves);
 * :func:`strehl_sums`: ``sum cos(r phi)`` and ``sum sin(r phi)`` (the on-axis Strehl);
 * :func:`pupil_window`: the turbulent phase on the pupil pixels of the moving
   screen window, interpolated, scaled and piston-free in one pass;
+* :func:`mean_variance`, :func:`residual_moments`: the loop's residual phase and its
+  spatial moments, mean removed before squaring;
+* :func:`split_planes`: the spectra of both defocused planes from one transfer function;
 * :func:`collect_runs`: ``|U|^2`` summed over the sub-apertures of both planes, from
   runs of consecutive pixels of one sub-aperture along the grid rows.
 
@@ -28,6 +32,10 @@ import numpy as np
 
 SINCOS_LIMIT = 2.0e4
 """Largest ``|phi|`` [rad] the compiled sine/cosine is used for."""
+
+_BLOCK = 256
+"""Elements per float32 partial sum: short enough for float32 accuracy (~1e-6 relative),
+long enough to vectorise. Partial sums are added in float64."""
 
 _TWO_OVER_PI = np.float32(2.0 / np.pi)
 _PIO2_1 = np.float32(1.5703125)
@@ -63,12 +71,12 @@ def _sincos(x):
     return sn, cs
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, fastmath=True)
 def max_abs(x):
-    """``max |x|`` of a float32 vector."""
+    """``max |x|`` of a float32 vector (without NaN: NaN compares false and is skipped)."""
     m = np.float32(0.0)
-    for v in x:
-        a = abs(v)
+    for k in range(x.size):
+        a = abs(x[k])
         m = a if a > m else m
     return m
 
@@ -84,9 +92,6 @@ def sincos(x, sin_out, cos_out):
 def pupil_field(sin, cos, rows, starts, stops, first, field):
     """Write ``cos + i sin`` into the pupil pixels of the grid, row run by row run.
 
-    (Kept apart from :func:`sincos`: fused, the loop no longer vectorises and the pair
-    is 7x slower, 537 us against 31 + 47 us at the paper's size.)
-
     Parameters
     ----------
     sin, cos : float32 (n_pupil,)
@@ -97,25 +102,54 @@ def pupil_field(sin, cos, rows, starts, stops, first, field):
     field : float32 (n, 2 n)
         The complex64 grid viewed as interleaved real/imaginary float32.
     """
+    # contiguous slices and counted loops: 4x faster than indexing the row directly
     for k in range(rows.size):
-        line = field[rows[k]]
-        j0 = first[k] - starts[k]
-        for c in range(starts[k], stops[k]):
-            line[2 * c] = cos[j0 + c]
-            line[2 * c + 1] = sin[j0 + c]
+        seg = field[rows[k], 2 * starts[k] : 2 * stops[k]]
+        n = stops[k] - starts[k]
+        s = sin[first[k] : first[k] + n]
+        c = cos[first[k] : first[k] + n]
+        for j in range(n):
+            seg[2 * j] = c[j]
+            seg[2 * j + 1] = s[j]
+
+
+@numba.njit(cache=True)
+def pupil_field_sincos(phase, rows, starts, stops, first, field):
+    """:func:`pupil_field` of ``exp(i phase)``, the sine/cosine computed on the way
+    (``|phase| <= SINCOS_LIMIT``); runs as :func:`pupil_field`.
+
+    One pass instead of :func:`sincos` then :func:`pupil_field` (41 against 31 + 11 us
+    with the grid in cache, 55 against 67 us without, at the paper's size).
+    """
+    for k in range(rows.size):
+        seg = field[rows[k], 2 * starts[k] : 2 * stops[k]]
+        p = phase[first[k] : first[k] + stops[k] - starts[k]]
+        for j in range(p.size):
+            sn, cs = _sincos(p[j])
+            seg[2 * j] = cs
+            seg[2 * j + 1] = sn
 
 
 @numba.njit(cache=True, fastmath=True)
 def strehl_sums(phase, ratio):
-    """``(sum cos(ratio phase), sum sin(ratio phase))``, accumulated in float64
-    (``|ratio phase| <= SINCOS_LIMIT``)."""
+    """``(sum cos(ratio phase), sum sin(ratio phase))`` (``|ratio phase| <= SINCOS_LIMIT``).
+
+    Float32 partial sums over blocks of ``_BLOCK`` pixels, added in float64: twice as
+    fast as float64 throughout (24 against 54 us at the paper's size), within 1e-9 of it.
+    """
     c_acc = 0.0
     s_acc = 0.0
     r = np.float32(ratio)
-    for k in range(phase.size):
-        sn, cs = _sincos(phase[k] * r)
-        c_acc += cs
-        s_acc += sn
+    for b0 in range(0, phase.size, _BLOCK):
+        seg = phase[b0 : min(b0 + _BLOCK, phase.size)]
+        c_blk = np.float32(0.0)
+        s_blk = np.float32(0.0)
+        for k in range(seg.size):
+            sn, cs = _sincos(seg[k] * r)
+            c_blk += cs
+            s_blk += sn
+        c_acc += c_blk
+        s_acc += s_blk
     return c_acc, s_acc
 
 
@@ -133,20 +167,114 @@ def collect_runs(planes, rows, starts, stops, labels, out):
     out : float64 (2, n_sub)
         Overwritten with the sums.
     """
-    # (a contiguous slice and a counted loop vectorise; iterating over a row view, or
-    # indexing the flat array directly, measured 2.3-3.4x slower)
+    # Both planes in one pass over the runs (3708 runs of 26 px on average at the paper's
+    # size: the per-run overhead counts), each run a contiguous slice and a counted loop,
+    # which vectorise: 77 us against 138 us plane by plane.
     out[:] = 0.0
-    row_len = planes.shape[2]
-    plane_len = planes.shape[1] * row_len
-    flat = planes.ravel()
-    for p in range(2):
-        for k in range(rows.size):
-            o = p * plane_len + rows[k] * row_len
-            seg = flat[o + 2 * starts[k] : o + 2 * stops[k]]  # real, imag interleaved
-            acc = np.float32(0.0)
-            for j in range(seg.size):
-                acc += seg[j] * seg[j]
-            out[p, labels[k]] += acc
+    p0 = planes[0]
+    p1 = planes[1]
+    for k in range(rows.size):
+        a = p0[rows[k], 2 * starts[k] : 2 * stops[k]]  # real, imag interleaved
+        b = p1[rows[k], 2 * starts[k] : 2 * stops[k]]
+        acc0 = np.float32(0.0)
+        acc1 = np.float32(0.0)
+        for j in range(a.size):
+            acc0 += a[j] * a[j]
+            acc1 += b[j] * b[j]
+        out[0, labels[k]] += acc0
+        out[1, labels[k]] += acc1
+
+
+@numba.njit(cache=True, fastmath=True)
+def _mean_block_sums(x):
+    total = 0.0
+    for b0 in range(0, x.size, _BLOCK):
+        seg = x[b0 : min(b0 + _BLOCK, x.size)]
+        acc = np.float32(0.0)
+        for k in range(seg.size):
+            acc += seg[k]
+        total += acc
+    return total / x.size
+
+
+@numba.njit(cache=True, fastmath=True)
+def _centred_square_sums(x, mean):
+    total = 0.0
+    mu = np.float32(mean)
+    for b0 in range(0, x.size, _BLOCK):
+        seg = x[b0 : min(b0 + _BLOCK, x.size)]
+        acc = np.float32(0.0)
+        for k in range(seg.size):
+            d = seg[k] - mu
+            acc += d * d
+        total += acc
+    return total
+
+
+@numba.njit(cache=True)
+def mean_variance(x):
+    """``(mean, variance)`` of a float32 vector: two passes (mean removed before squaring)."""
+    mean = _mean_block_sums(x)
+    return mean, _centred_square_sums(x, mean) / x.size
+
+
+@numba.njit(cache=True, fastmath=True)
+def _add(a, b, out):
+    for b0 in range(0, out.size, _BLOCK):
+        b1 = min(b0 + _BLOCK, out.size)
+        aa = a[b0:b1]
+        bb = b[b0:b1]
+        oo = out[b0:b1]
+        for k in range(oo.size):
+            oo[k] = aa[k] + bb[k]
+
+
+@numba.njit(cache=True)
+def residual_moments(turbulence, mirror, residual):
+    """``residual = turbulence + mirror`` (float32) and the moments the loop records.
+
+    Returns
+    -------
+    mirror_variance, residual_mean, residual_variance : float
+        Spatial moments (two passes each, as :func:`mean_variance`).
+    """
+    _add(turbulence, mirror, residual)
+    m_var = mean_variance(mirror)[1]
+    r_mean, r_var = mean_variance(residual)
+    return m_var, r_mean, r_var
+
+
+@numba.njit(cache=True)
+def split_planes(transfer, planes):
+    """Both defocused spectra from the one in ``planes[0]``, in place:
+    ``planes[1] = S conj(H)``, then ``planes[0] = S H``.
+
+    One pass over the spectrum and one transfer function, where two NumPy products
+    read the spectrum twice and need ``H`` and ``conj(H)`` (2.6 MB at 400 px).
+
+    Parameters
+    ----------
+    transfer : float32 (n, 2 n)
+        ``H`` as a complex64 grid viewed as interleaved real/imaginary float32.
+    planes : float32 (2, n, 2 n)
+        The two complex64 planes, likewise; ``planes[0]`` holds the spectrum ``S``.
+    """
+    h = transfer.ravel()
+    p = planes[0].ravel()
+    q = planes[1].ravel()
+    for k in range(h.size // 2):
+        ar = p[2 * k]
+        ai = p[2 * k + 1]
+        hr = h[2 * k]
+        hi = h[2 * k + 1]
+        rr = ar * hr
+        ii = ai * hi
+        ri = ar * hi
+        ir = ai * hr
+        p[2 * k] = rr - ii
+        p[2 * k + 1] = ri + ir
+        q[2 * k] = rr + ii
+        q[2 * k + 1] = ir - ri
 
 
 @numba.njit(cache=True)

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import kernels
-from .wfs import CurvatureSensor, noisy_signal
+from .wfs import CurvatureSensor, noisy_signal, normalised_difference
 
 
 @dataclass
@@ -79,7 +79,9 @@ class PhotonNoise:
     sky_photons: float
 
 
-def strehl_on_axis(phase: np.ndarray, wavelength_ratio: float) -> float:
+def strehl_on_axis(
+    phase: np.ndarray, wavelength_ratio: float, phase_max: float | None = None
+) -> float:
     """Instantaneous on-axis Strehl ``|<exp(i r phi)>|^2`` over the pupil pixels.
 
     Parameters
@@ -88,9 +90,13 @@ def strehl_on_axis(phase: np.ndarray, wavelength_ratio: float) -> float:
         Phase [rad at the sensing wavelength].
     wavelength_ratio : float
         ``lambda_S / lambda_I`` (phase scaling to the imaging wavelength).
+    phase_max : float, optional
+        ``max |phase|``, or an upper bound of it, if known (computed otherwise).
     """
     if isinstance(phase, np.ndarray) and phase.dtype == np.float32:
-        if kernels.max_abs(phase) * wavelength_ratio <= kernels.SINCOS_LIMIT:
+        if phase_max is None:
+            phase_max = kernels.max_abs(phase)
+        if phase_max * wavelength_ratio <= kernels.SINCOS_LIMIT:
             c, s = kernels.strehl_sums(phase, wavelength_ratio)
             return (c / phase.size) ** 2 + (s / phase.size) ** 2
     p = phase * np.float32(wavelength_ratio)
@@ -105,6 +111,40 @@ def variance(x: np.ndarray) -> float:
     """
     d = x - x.mean()
     return float(d @ d) / x.size
+
+
+def mirror_phases(volts: np.ndarray, phase_per_volt: np.ndarray, out: np.ndarray) -> np.ndarray:
+    """Mirror phases of several loops, ``volts @ phase_per_volt``, into ``out``.
+
+    OpenBLAS's single-precision GEMM is fastest for row counts that are multiples of 4
+    (measured at the paper's size, 80 x 37380: 10 rows 1.6 ms, 12 rows 1.3 ms, a single
+    row's GEMV 0.22 ms, 2 rows 0.9 ms), so the voltages are padded with zero rows to the
+    next multiple of 4, and up to 3 rows are done one GEMV each.
+
+    Parameters
+    ----------
+    volts : ndarray, shape (m, n_act)
+        Voltages [V].
+    phase_per_volt : float32 ndarray, shape (n_act, n_pupil)
+        [rad V^-1].
+    out : float32 ndarray, shape (>= m rounded up to 4, n_pupil)
+        Work array.
+
+    Returns
+    -------
+    ndarray, shape (m, n_pupil)
+        A view of ``out``.
+    """
+    m = volts.shape[0]
+    if m < 4:
+        for row in range(m):
+            np.matmul(volts[row].astype(np.float32), phase_per_volt, out=out[row])
+        return out[:m]
+    rows = -(-m // 4) * 4
+    v = np.zeros((rows, volts.shape[1]), dtype=np.float32)
+    v[:m] = volts
+    np.matmul(v, phase_per_volt, out=out[:rows])
+    return out[:m]
 
 
 def run_closed_loop(
@@ -244,6 +284,15 @@ def run_closed_loops(
     n_act = cmat.shape[0]
     xp = getattr(sensor, "xp", np)  # NumPy, or CuPy for a sensor on the GPU
     ppv = xp.asarray(phase_per_volt, dtype=np.float32)
+    # The compiled path (CPU): the mirror products into a work array, then per loop one
+    # pass for the residual and its moments, the Strehl sums, and the sensor's
+    # allocation-free step. Otherwise the array-module code (CuPy), with temporaries.
+    compiled = xp is np and bool(getattr(sensor, "compiled", False))
+    n_pix = ppv.shape[1]
+    if compiled:
+        mirror_work = np.empty((-(-n_loop // 4) * 4, n_pix), dtype=np.float32)
+        residual = np.empty(n_pix, dtype=np.float32)
+        planes = np.empty((2, sensor.n_sub))
     cm = np.asarray(cmat, dtype=np.float64)
     volts = np.zeros((n_loop, n_act))
     pending = [deque(np.zeros(n_act) for _ in range(delay_frames)) for _ in range(n_loop)]
@@ -260,22 +309,38 @@ def run_closed_loops(
             switch = controller(t, mirror_var[0, :t])
             if switch is not None:
                 sensor, cm = switch[0], np.asarray(switch[1], dtype=np.float64)
-        phi_turb = xp.asarray(turbulence(t))
-        turb_sd = np.sqrt(variance(phi_turb))
-        mirrors = xp.asarray(volts[active].astype(np.float32)) @ ppv
+        if compiled:
+            phi_turb = np.asarray(turbulence(t), dtype=np.float32)
+            turb_sd = np.sqrt(kernels.mean_variance(phi_turb)[1])
+            mirrors = mirror_phases(volts[active], ppv, mirror_work)
+        else:
+            phi_turb = xp.asarray(turbulence(t))
+            turb_sd = np.sqrt(variance(phi_turb))
+            mirrors = xp.asarray(volts[active].astype(np.float32)) @ ppv
         for row, k in enumerate(active):
-            mirror = mirrors[row]
-            residual = phi_turb + mirror
-            mirror_var[k, t] = variance(mirror)
+            if compiled:
+                m_var, r_mean, r_var = kernels.residual_moments(phi_turb, mirrors[row], residual)
+                mirror_var[k, t] = m_var
+                res_rms[k, t] = np.sqrt(r_var)
+                # an upper bound of max |residual|, for the sine/cosine's range check
+                top = abs(r_mean) + np.sqrt(r_var * n_pix)
+                if top > kernels.SINCOS_LIMIT:
+                    top = kernels.max_abs(residual)
+                strehl[k, t] = strehl_on_axis(residual, wavelength_ratio, top)
+                sensor.measure(residual, planes, phase_max=top)
+            else:
+                residual = phi_turb + mirrors[row]
+                mirror_var[k, t] = variance(mirrors[row])
+                res_rms[k, t] = np.sqrt(variance(residual))
+                strehl[k, t] = strehl_on_axis(residual, wavelength_ratio)
+                if noise is not None:
+                    planes = sensor.intensities(residual)
             if history is not None:
                 history[k, t] = volts[k]
             turb_rms[k, t] = turb_sd
-            res_rms[k, t] = np.sqrt(variance(residual))
-            strehl[k, t] = strehl_on_axis(residual, wavelength_ratio)
             if noise is None:
-                s = sensor.signal(residual)
+                s = normalised_difference(planes) if compiled else sensor.signal(residual)
             else:
-                planes = sensor.intensities(residual)
                 s = noisy_signal(
                     planes, sensor.n_pupil, noise.star_photons, noise.sky_photons, rngs[k]
                 )

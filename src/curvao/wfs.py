@@ -201,17 +201,18 @@ class CurvatureSensor:
         scale = np.float32(1.0 / self.n**2)
         h_plus = (self.transfer * scale).astype(np.complex64)
         self._h_plus = xp.asarray(h_plus)
-        self._h_minus = xp.asarray(np.conj(h_plus))
-        self._pupil_values = xp.empty(self.n_pupil, dtype=np.complex64)
-        self._pupil_index = xp.asarray(self.pupil_index)
-        self._collector = self.collector
-        if xp is not np:
-            import cupyx.scipy.sparse as xsp
-
-            self._collector = xsp.csr_matrix(self.collector)
         if self.compiled is None:
             self.compiled = xp is np
-        if self.compiled:
+        if not self.compiled:
+            self._h_minus = xp.asarray(np.conj(h_plus))
+            self._pupil_values = xp.empty(self.n_pupil, dtype=np.complex64)
+            self._pupil_index = xp.asarray(self.pupil_index)
+            self._collector = self.collector
+            if xp is not np:
+                import cupyx.scipy.sparse as xsp
+
+                self._collector = xsp.csr_matrix(self.collector)
+        else:
             if xp is not np:
                 raise ValueError("the compiled kernels run on NumPy arrays only")
             self._sin = np.empty(self.n_pupil, dtype=np.float32)
@@ -257,21 +258,33 @@ class CurvatureSensor:
         # One field at a time: batched FFTs of several fields were measured 40 % slower
         # per field (a 400^2 batch of 10 falls out of cache; one field's work arrays fit).
         for k in range(flat.shape[0]):
-            self._one(flat[k], out[k])
+            self.measure(flat[k], out[k])
         return to_host(out).reshape(*batch, 2, self.n_sub)
 
-    def _one(self, ph: np.ndarray, out: np.ndarray) -> None:
-        """Both planes of one field, on the engine's work arrays."""
+    def measure(self, phase: np.ndarray, out: np.ndarray, phase_max: float | None = None) -> None:
+        """Both planes of one field into ``out``, allocating nothing (the loop's step).
+
+        Parameters
+        ----------
+        phase : float32 ndarray, shape (n_pupil,)
+            Phase on the pupil pixels [rad at the sensing wavelength].
+        out : float64 ndarray, shape (2, n_sub)
+            Overwritten with the intensities (as :meth:`intensities`).
+        phase_max : float, optional
+            ``max |phase|`` or an upper bound of it, when the caller knows one (the
+            compiled sine/cosine needs it below :data:`curvao.kernels.SINCOS_LIMIT`);
+            computed otherwise.
+        """
         if self.compiled:
-            self._one_compiled(ph, out)
+            self._one_compiled(phase, out, phase_max)
             return
         o, b = self.box_offset, self.box_size
         xp, fft = self.xp, self._fft
         pupil_values = self._pupil_values
         re_im = pupil_values.view(np.float32).reshape(-1, 2)
         # exp(i phi) via cos/sin into the real/imaginary parts: ~10x faster than np.exp
-        xp.cos(ph, out=re_im[:, 0])
-        xp.sin(ph, out=re_im[:, 1])
+        xp.cos(phase, out=re_im[:, 0])
+        xp.sin(phase, out=re_im[:, 1])
         fft.field.reshape(-1)[self._pupil_index] = pupil_values
         spec = fft.forward()
         xp.multiply(spec, self._h_minus, out=fft.planes[1])
@@ -282,20 +295,20 @@ class CurvatureSensor:
         out[0] = self._collector @ inten[0]
         out[1] = self._collector @ inten[1]
 
-    def _one_compiled(self, ph: np.ndarray, out: np.ndarray) -> None:
-        """:meth:`_one` with the fused kernels of :mod:`curvao.kernels` (CPU)."""
+    def _one_compiled(self, ph: np.ndarray, out: np.ndarray, phase_max: float | None) -> None:
+        """:meth:`measure` with the fused kernels of :mod:`curvao.kernels` (CPU)."""
         fft = self._fft
-        sin, cos = self._sin, self._cos
-        if kernels.max_abs(ph) <= kernels.SINCOS_LIMIT:
-            kernels.sincos(ph, sin, cos)
+        field = fft.field.view(np.float32)
+        if phase_max is None:
+            phase_max = kernels.max_abs(ph)
+        if phase_max <= kernels.SINCOS_LIMIT:
+            kernels.pupil_field_sincos(ph, *self._pupil_runs, field)
         else:  # a diverged loop: phases of 1e7 rad need a full argument reduction
-            np.sin(ph, out=sin)
-            np.cos(ph, out=cos)
-        kernels.pupil_field(sin, cos, *self._pupil_runs, fft.field.view(np.float32))
-        spec = fft.forward()
-        # NumPy's complex64 products beat a compiled loop here (93 us against 290 us)
-        np.multiply(spec, self._h_minus, out=fft.planes[1])
-        np.multiply(spec, self._h_plus, out=fft.planes[0])
+            np.sin(ph, out=self._sin)
+            np.cos(ph, out=self._cos)
+            kernels.pupil_field(self._sin, self._cos, *self._pupil_runs, field)
+        fft.forward()  # the spectrum is in planes[0]
+        kernels.split_planes(self._h_plus.view(np.float32), fft.planes.view(np.float32))
         planes = fft.inverse()
         kernels.collect_runs(planes.view(np.float32), *self._collect_runs, out)
 
@@ -319,8 +332,8 @@ def normalised_difference(planes: np.ndarray) -> np.ndarray:
     a = planes[..., 0, :]
     b = planes[..., 1, :]
     total = a + b
-    safe = np.where(total > 0, total, 1.0)
-    return np.where(total > 0, (a - b) / safe, 0.0)
+    out = np.zeros(total.shape)
+    return np.divide(a - b, total, out=out, where=total > 0)
 
 
 def make_curvature_sensor(
