@@ -11,6 +11,9 @@ Prints one JSON object. Everything is measured in this run, on this machine:
     timed alone on the sensor's own work arrays.
 ``overhead_ratio``
     Iteration time / ``fft_seconds_per_iter``.
+``lockstep_loop_iter_per_s``, ``lockstep_overhead_ratio``
+    The same per loop iteration of one sweep task (10 gains in lockstep sharing the
+    turbulence and one mirror product, :func:`curvao.simulate.run_loops`), one core.
 ``baseline_iter_per_s``, ``baseline_ratio``
     The same loop written the straightforward way (:func:`baseline_loop`) on the same
     inputs, and ``iter_per_s`` over it. ``baseline_max_strehl_difference`` checks that
@@ -161,6 +164,7 @@ def bench_loop(args) -> dict:
     )
     per_iter = (time.perf_counter() - t0) / args.iterations
     fft_s = time_ffts(sensor)
+    lockstep = _lockstep_seconds(system, cmat, sensor, args) if args.device == "cpu" else None
     out = {
         "device": args.device,
         "pupil_pixels": int(cfg["telescope"]["pupil_pixels"]),
@@ -176,6 +180,11 @@ def bench_loop(args) -> dict:
         "overhead_ratio": per_iter / fft_s,
         "strehl": res.strehl,
     }
+    if lockstep is not None:
+        out.update(
+            lockstep_loop_iter_per_s=1.0 / lockstep,
+            lockstep_overhead_ratio=lockstep / fft_s,
+        )
     if args.device == "cpu" and args.baseline_iterations > 0:
         n_base = args.baseline_iterations
         base_rate, base_strehl = baseline_loop(
@@ -190,6 +199,19 @@ def bench_loop(args) -> dict:
             baseline_max_strehl_difference=float(np.abs(ours.strehl_series - base_strehl).max()),
         )
     return out
+
+
+def _lockstep_seconds(system, cmat, sensor, args) -> float:
+    """Seconds per loop iteration of one sweep task: the 10 gains 0.1 .. 1.0 in lockstep
+    (:func:`curvao.simulate.run_loops`, as the sweep runs them), one core, this process."""
+    from .simulate import run_loops
+
+    gains = np.round(np.arange(1, 11) * 0.1, 1)
+    n_it = max(args.iterations // 5, 20)
+    run_loops(system, cmat, args.seeing, args.defocus, gains, iterations=10, sensor=sensor)
+    t0 = time.perf_counter()
+    run_loops(system, cmat, args.seeing, args.defocus, gains, iterations=n_it, sensor=sensor)
+    return (time.perf_counter() - t0) / (n_it * gains.size)
 
 
 def _sweep_config(iterations: int) -> dict:

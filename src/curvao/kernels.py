@@ -7,7 +7,7 @@ Each kernel fuses what NumPy would do in several passes with temporaries:
   :func:`pupil_field` are its two halves);
 * :func:`strehl_sums`: ``sum cos(r phi)`` and ``sum sin(r phi)`` (the on-axis Strehl);
 * :func:`pupil_window`: the turbulent phase on the pupil pixels of the moving
-  screen window, interpolated, scaled and piston-free in one pass;
+  screen window, interpolated, scaled and piston-free;
 * :func:`mean_variance`, :func:`residual_moments`: the loop's residual phase and its
   spatial moments, mean removed before squaring;
 * :func:`split_planes`: the spectra of both defocused planes from one transfer function;
@@ -299,31 +299,37 @@ def pupil_window(screen, row0, col0, frac, rows, starts, stops, scale, out):
         Phase scale (r0 and wavelength) [rad per screen unit].
     out : float32 (n_pupil,)
     """
+    _window_values(screen, row0, col0, frac, rows, starts, stops, scale, out)
+    _subtract(out, np.float32(_mean_block_sums(out)))
+
+
+@numba.njit(cache=True)
+def _window_values(screen, row0, col0, frac, rows, starts, stops, scale, out):
     nx = screen.shape[1]
     f = np.float32(frac)
     g = np.float32(scale)
     k = 0
-    total = 0.0
     for q in range(rows.size):
         line = screen[row0 + rows[q]]
         a0 = col0 + starts[q]
         n = stops[q] - starts[q]
+        seg = out[k : k + n]
         if a0 + n + 1 <= nx:
+            left = line[a0 : a0 + n]
+            right = line[a0 + 1 : a0 + n + 1]
             for c in range(n):
-                left = line[a0 + c]
-                v = (left + f * (line[a0 + c + 1] - left)) * g
-                out[k + c] = v
-                total += v
+                seg[c] = (left[c] + f * (right[c] - left[c])) * g
         else:
             for c in range(n):
-                left = line[(a0 + c) % nx]
-                v = (left + f * (line[(a0 + c + 1) % nx] - left)) * g
-                out[k + c] = v
-                total += v
+                lv = line[(a0 + c) % nx]
+                seg[c] = (lv + f * (line[(a0 + c + 1) % nx] - lv)) * g
         k += n
-    mean = np.float32(total / k)
-    for j in range(k):
-        out[j] -= mean
+
+
+@numba.njit(cache=True)
+def _subtract(x, value):
+    for k in range(x.size):
+        x[k] -= value
 
 
 def label_runs(labels: np.ndarray) -> tuple[np.ndarray, ...]:
