@@ -166,6 +166,25 @@ def test_lockstep_paper_loops_match_single_loops():
         np.testing.assert_allclose(res.residual_rms, alone.residual_rms, rtol=2e-2)
 
 
+def test_early_stop_leaves_the_other_lockstep_loops_bit_identical():
+    """Paper's system, compiled path, photon noise. With a strict stop (residual above
+    0.4x the open-loop rms for 10 iterations) the gain-2 loop (residual ~0.45x) stops
+    early; the loops that stay give exactly the numbers of a run without early stops."""
+    cfg = paper_config()
+    system = paper_system()
+    cm = make_bank_entry(system, cfg, 0.6)["command_matrix"].values
+    gains = [0.6, 2.0, 0.8, 1.0, 0.7]  # 5 loops: the mirror GEMM is padded to 8 rows
+    free = run_loops(system, cm, 0.8, 0.6, gains, iterations=60)
+    stop = run_loops(system, cm, 0.8, 0.6, gains, iterations=60, abort_ratio=0.4)
+    stopped = [k for k, r in enumerate(stop) if r.aborted_at is not None]
+    assert 1 in stopped and len(stopped) < len(gains)
+    assert all(r.aborted_at is None for r in free)
+    for k in set(range(len(gains))) - set(stopped):
+        np.testing.assert_array_equal(stop[k].strehl_series, free[k].strehl_series)
+        np.testing.assert_array_equal(stop[k].residual_rms, free[k].residual_rms)
+        np.testing.assert_array_equal(stop[k].mirror_variance, free[k].mirror_variance)
+
+
 def test_variance_matches_numpy():
     x = (np.random.default_rng(0).normal(size=40000) * 3 + 50).astype(np.float32)
     assert variance(x) == pytest.approx(np.var(x.astype(np.float64)), rel=1e-5)

@@ -264,8 +264,10 @@ def run_closed_loops(
     turbulent phase and its rms, and the mirror phases of all loops as one
     matrix product (the influence matrix, 12 MB at the paper's size, is then read
     once per iteration instead of once per loop). A loop that diverges
-    (``abort_ratio``) leaves the batch. Parameters as :func:`run_closed_loop`;
-    ``controller`` needs a single gain.
+    (``abort_ratio``) leaves the batch; on the CPU the mirror product keeps its row
+    (BLAS rounds each row the same way only for a fixed row count), so the other loops'
+    numbers are bit for bit those of a run without the early stop. Parameters as
+    :func:`run_closed_loop`; ``controller`` needs a single gain.
 
     Returns
     -------
@@ -312,14 +314,17 @@ def run_closed_loops(
         if compiled:
             phi_turb = np.asarray(turbulence(t), dtype=np.float32)
             turb_sd = np.sqrt(kernels.mean_variance(phi_turb)[1])
-            mirrors = mirror_phases(volts[active], ppv, mirror_work)
+            # every loop's row, also of the loops that left: BLAS rounds a row
+            # differently for other row counts, and a loop that stops early must not
+            # change the numbers of the others
+            mirrors = mirror_phases(volts, ppv, mirror_work)
         else:
             phi_turb = xp.asarray(turbulence(t))
             turb_sd = np.sqrt(variance(phi_turb))
             mirrors = xp.asarray(volts[active].astype(np.float32)) @ ppv
         for row, k in enumerate(active):
             if compiled:
-                m_var, r_mean, r_var = kernels.residual_moments(phi_turb, mirrors[row], residual)
+                m_var, r_mean, r_var = kernels.residual_moments(phi_turb, mirrors[k], residual)
                 mirror_var[k, t] = m_var
                 res_rms[k, t] = np.sqrt(r_var)
                 # an upper bound of max |residual|, for the sine/cosine's range check
