@@ -145,6 +145,7 @@ def _loop_inputs(cfg: dict, defocus: float, device: str):
 
 def bench_loop(args) -> dict:
     """Single-loop figures (see the module docstring)."""
+    from .config import sweep_axes
     from .simulate import run_loop
 
     cfg = _default_config()
@@ -164,7 +165,9 @@ def bench_loop(args) -> dict:
     )
     per_iter = (time.perf_counter() - t0) / args.iterations
     fft_s = time_ffts(sensor)
-    lockstep = _lockstep_seconds(system, cmat, sensor, args) if args.device == "cpu" else None
+    lockstep = None
+    if args.device == "cpu":
+        lockstep = _lockstep_seconds(system, cmat, sensor, sweep_axes(cfg)[2], args)
     out = {
         "device": args.device,
         "pupil_pixels": int(cfg["telescope"]["pupil_pixels"]),
@@ -201,12 +204,12 @@ def bench_loop(args) -> dict:
     return out
 
 
-def _lockstep_seconds(system, cmat, sensor, args) -> float:
-    """Seconds per loop iteration of one sweep task: the 10 gains 0.1 .. 1.0 in lockstep
-    (:func:`curvao.simulate.run_loops`, as the sweep runs them), one core, this process."""
+def _lockstep_seconds(system, cmat, sensor, gains, args) -> float:
+    """Seconds per loop iteration of one sweep task: the sweep's gains (0.1 .. 1.0 by
+    default) in lockstep (:func:`curvao.simulate.run_loops`, as the sweep runs them), one
+    core, this process."""
     from .simulate import run_loops
 
-    gains = np.round(np.arange(1, 11) * 0.1, 1)
     n_it = max(args.iterations // 5, 20)
     run_loops(system, cmat, args.seeing, args.defocus, gains, iterations=10, sensor=sensor)
     t0 = time.perf_counter()

@@ -73,7 +73,8 @@ def _sincos(x):
 
 @numba.njit(cache=True, fastmath=True)
 def max_abs(x):
-    """``max |x|`` of a float32 vector (without NaN: NaN compares false and is skipped)."""
+    """``max |x|`` of a float32 vector (finite values: compiled with fastmath, so NaN
+    handling is unspecified)."""
     m = np.float32(0.0)
     for k in range(x.size):
         a = abs(x[k])
@@ -218,15 +219,10 @@ def mean_variance(x):
     return mean, _centred_square_sums(x, mean) / x.size
 
 
-@numba.njit(cache=True, fastmath=True)
+@numba.njit(cache=True)
 def _add(a, b, out):
-    for b0 in range(0, out.size, _BLOCK):
-        b1 = min(b0 + _BLOCK, out.size)
-        aa = a[b0:b1]
-        bb = b[b0:b1]
-        oo = out[b0:b1]
-        for k in range(oo.size):
-            oo[k] = aa[k] + bb[k]
+    for k in range(out.size):
+        out[k] = a[k] + b[k]
 
 
 @numba.njit(cache=True)

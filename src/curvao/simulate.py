@@ -21,7 +21,7 @@ def moving_window_phase(
 
     The window's rows are centred on the screen and its columns linearly interpolated
     (:func:`curvao.turbulence.screen_window`); float32 screens go through the compiled
-    :func:`curvao.kernels.pupil_window`, which computes the same in one pass.
+    :func:`curvao.kernels.pupil_window`, which computes the same without temporaries.
     """
     size = system.pupil.shape[0]
     pupil = system.pupil
