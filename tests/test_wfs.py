@@ -9,6 +9,8 @@ from curvao.pupil import make_annular_pupil, ring_offsets, ring_radii
 from curvao.turbulence import make_phase_screen, phase_scale
 from curvao.units import seeing_to_r0
 from curvao.wfs import (
+    escape_taper,
+    fresnel_grid_size,
     make_curvature_sensor,
     noisy_signal,
     photon_budget,
@@ -32,8 +34,10 @@ def pupil() -> np.ndarray:
     return make_annular_pupil(NIF, DX, D, OBS)
 
 
-def sensor(pupil, defocus, grid="auto"):
-    return make_curvature_sensor(pupil, DX, LAM, F, defocus, RINGS, R_IN, R_OUT, COLLECT, grid=grid)
+def sensor(pupil, defocus, grid="auto", **kw):
+    return make_curvature_sensor(
+        pupil, DX, LAM, F, defocus, RINGS, R_IN, R_OUT, COLLECT, grid=grid, **kw
+    )
 
 
 def pupil_xy(pupil):
@@ -155,23 +159,84 @@ def strong_turbulence(pupil) -> np.ndarray:
     return win[pupil]
 
 
+@pytest.fixture(scope="module")
+def high_passed_turbulence(pupil) -> np.ndarray:
+    """1.4" turbulence less its 15 px running mean: a closed-loop-like residual."""
+    from scipy.ndimage import uniform_filter
+
+    rng = np.random.default_rng(7)
+    screen = make_phase_screen((256, 512), rng, subharmonics=3)
+    win = screen[:NIF, :NIF] * phase_scale(seeing_to_r0(1.4, LAM), DX)
+    return (win - uniform_filter(win, 15))[pupil]
+
+
+def relative_change(a, b):
+    return np.linalg.norm(a - b) / np.linalg.norm(b)
+
+
 @pytest.mark.parametrize("defocus", [0.1, 0.2, 0.3, 0.4, 0.6, 1.0, 1.8, 3.0])
-def test_automatic_grid_is_converged(pupil, strong_turbulence, defocus):
-    """The automatic Fresnel grid agrees with a grid 1.5x larger at 1.4" seeing."""
+def test_automatic_grid_is_converged(pupil, strong_turbulence, high_passed_turbulence, defocus):
+    """The automatic grid agrees at 1.4" seeing with a 1.5x larger grid that keeps all light.
+
+    The reference has no escape roll-off and 1.5 times the grid the rule would pick
+    without one, so both the grid and the roll-off are checked.
+    """
     s = sensor(pupil, defocus)
-    ref = sensor(pupil, defocus, grid=int(1.5 * s.n))
-    a = s.signal(strong_turbulence)
-    b = ref.signal(strong_turbulence)
-    err = np.linalg.norm(a - b) / np.linalg.norm(b)
-    print(f"l = {defocus} m: {s.n} px vs {ref.n} px: {err:.1e}")
-    assert err < 2e-3, (s.n, err)
+    bare = sensor(pupil, defocus, taper=None)
+    ref = sensor(pupil, defocus, grid=int(1.5 * bare.n), taper=None)
+    for name, phase in [("raw", strong_turbulence), ("high-passed", high_passed_turbulence)]:
+        err = relative_change(s.signal(phase), ref.signal(phase))
+        print(f"l = {defocus} m, {name}: {s.n} px vs {ref.n} px untapered: {err:.1e}")
+        assert err < 2e-3, (s.n, name, err)
 
 
 def test_small_grid_is_not_converged_at_small_defocus(pupil, strong_turbulence):
     """The convergence check can fail: 512 px aliases at l = 0.1 m (needs ~1220 px)."""
     a = sensor(pupil, 0.1, grid=512).signal(strong_turbulence)
     b = sensor(pupil, 0.1, grid=1024).signal(strong_turbulence)
-    assert np.linalg.norm(a - b) / np.linalg.norm(b) > 0.05
+    assert relative_change(a, b) > 0.05
+
+
+def test_escape_roll_off_is_what_lets_the_grid_shrink(pupil, strong_turbulence):
+    """At l = 0.1 m the 640 px grid is converged only with the roll-off (960 px without)."""
+    ref = sensor(pupil, 0.1, grid=1440, taper=None).signal(strong_turbulence)
+    assert sensor(pupil, 0.1).n == 640
+    assert sensor(pupil, 0.1, taper=None).n == 960
+    tapered = sensor(pupil, 0.1, grid=640).signal(strong_turbulence)
+    bare = sensor(pupil, 0.1, grid=640, taper=None).signal(strong_turbulence)
+    assert relative_change(tapered, ref) < 2e-3
+    assert relative_change(bare, ref) > 1e-2
+
+
+def test_escape_taper_profile():
+    """The transfer function keeps |H| = 1 up to d0, 1/2 halfway, 0 beyond d1."""
+    n, dx, lam, z = 256, 0.03, 0.7e-6, 2.0e6
+    d0, d1 = escape_taper(3.0, 5.0, 0.25)
+    assert (d0, d1) == (8.0, 10.0)
+    f = np.fft.fftfreq(n, d=dx)
+    d = lam * z * np.hypot(f[:, None], f[None, :])
+    h = transfer_function(n, dx, lam, z, (d0, d1))
+    plain = transfer_function(n, dx, lam, z)
+    np.testing.assert_array_equal(h[d <= d0], plain[d <= d0])
+    assert np.all(h[d >= d1] == 0)
+    mid = np.abs(d - 9.0) < 0.05
+    expected = 0.5 * (1 + np.cos(np.pi * (d[mid] - 8) / 2))
+    np.testing.assert_allclose(np.abs(h[mid]), expected, atol=1e-6)
+    assert escape_taper(3.0, 5.0, None) is None
+    with pytest.raises(ValueError, match="taper width"):
+        escape_taper(3.0, 5.0, 0.0)
+
+
+def test_grid_rule_holds_only_the_light_kept():
+    """With a largest kept displacement the grid shrinks to R + R_c + d_max."""
+    dx, lam, z, r, rc = 0.0359, 0.7e-6, 2.246e6, 3.95, 6.32
+    full = fresnel_grid_size(dx, lam, z, r, rc)
+    kept = fresnel_grid_size(dx, lam, z, r, rc, max_shift_m=1.2 * (r + rc))
+    assert full >= (r + rc) / dx + lam * z / (2 * dx**2)
+    assert kept >= 2.2 * (r + rc) / dx > kept - 64
+    assert kept < full
+    # a cap beyond the Nyquist displacement changes nothing
+    assert fresnel_grid_size(dx, lam, z, r, rc, max_shift_m=1e3) == full
 
 
 def test_transfer_function_propagates_a_gaussian_beam():

@@ -20,7 +20,11 @@ radius and the grid edge wraps around and lands in the wrong sub-aperture.
 Light at spatial frequency ``f`` moves by ``lambda z f``; :func:`fresnel_grid_size`
 makes the grid wide enough that light up to the grid's Nyquist frequency
 ``1 / (2 dx)``, leaving the pupil edge, cannot wrap back into the collection
-disc (see there). ``tests/test_wfs.py`` checks the choice against larger grids.
+disc (see there). Light moved further than ``R + R_c`` misses the collection
+disc from any pupil point, so the transfer function rolls off beyond that
+displacement (:func:`escape_taper`) and the grid need not hold it: this is what
+sets the grid at small defocus, where ``lambda z / (2 dx)`` is larger.
+``tests/test_wfs.py`` checks the choice against larger grids without the roll-off.
 
 In the geometric-optics limit the transport-of-intensity equation gives,
 inside a uniformly illuminated region, ``signal = -(lambda z / 2 pi) lap(phi)``
@@ -63,6 +67,13 @@ against 13.0 for 900. The larger grid of these pairs is always the faster, and a
 grid only moves the wrap-around further out. The rule is fixed, not timed on the
 machine at hand, so the grid, and with it every number, is the same everywhere."""
 
+ESCAPE_TAPER = 0.2
+"""Width of the transfer function's roll-off beyond ``R + R_c``, a fraction of it.
+
+Measured on the paper's system at l = 0.1 m (1.4" seeing, raw and high-passed
+turbulence; signal change against an untapered 1536 px grid): roll-off 0.2 on the
+640 px grid it allows, 0.9-1.5e-4; the untapered 960 px grid, 1.3-1.7e-4."""
+
 
 def fresnel_distance(focal_length_m: float, defocus_m: float) -> float:
     """Pupil-space propagation distance [m] equivalent to a defocus ``l`` in the focal beam.
@@ -93,6 +104,7 @@ def fresnel_grid_size(
     r_pupil_m: float,
     r_collect_m: float,
     minimum: int = 0,
+    max_shift_m: float | None = None,
 ) -> int:
     """Smallest FFT-friendly grid on which no light wraps into the collection disc.
 
@@ -101,15 +113,20 @@ def fresnel_grid_size(
     ``n dx`` it re-enters the collection disc (radius ``R_c``) once it has moved
     further than ``n dx - R - R_c``, so the grid needs
 
-        n >= (R + R_c) / dx + lambda z / (2 dx^2),
+        n >= (R + R_c) / dx + min(lambda z / (2 dx), d_max) / dx,
 
-    and at least the collection disc itself, ``n >= 2 R_c / dx + 4``.
+    where ``d_max`` is the largest displacement the transfer function keeps (the
+    end of the :func:`escape_taper`), and at least the collection disc itself,
+    ``n >= 2 R_c / dx + 4``. The roll-off only binds at l = 0.1 m (640 px instead
+    of 960 px).
 
     Measured on the paper's system at 1.4" seeing (the sweep's worst case),
     relative change of the signal against a 1024 px grid: l = 0.3 m needs 489 px
     (432 px: 1.0 %, 480 px: 0.04 %); l = 0.4 m, 438 px (384 px: 2.1 %, 432 px:
-    0.06 %); l = 0.6 m, 387 px (384 px: 0.09 %); l = 0.1 m, 896 px (512 px: 42 %,
-    960 px: 0.013 %). The fixed 512 px of YAO is off by 1.2 % at l = 0.2 m.
+    0.06 %); l = 0.6 m, 387 px (384 px: 0.09 %); l = 0.1 m, 896 px without the
+    roll-off (512 px: 42 %, 960 px: 0.013 %), 629 px with it (640 px: 0.008 %
+    against an untapered 1440 px grid). The fixed 512 px of YAO is off by 1.2 % at
+    l = 0.2 m.
 
     Parameters
     ----------
@@ -123,13 +140,19 @@ def fresnel_grid_size(
         Pupil radius and collection radius [m].
     minimum : int
         Lower bound (e.g. the phase grid) [pixels].
+    max_shift_m : float, optional
+        Largest displacement [m] of light that the transfer function keeps; None:
+        all frequencies up to Nyquist.
 
     Returns
     -------
     int
         Grid size [pixels], the smallest of :data:`FAST_SIZES` that is large enough.
     """
-    wrap = (r_pupil_m + r_collect_m) / dx_m + wavelength_m * z_m / (2 * dx_m**2)
+    shift = wavelength_m * z_m / (2 * dx_m)
+    if max_shift_m is not None:
+        shift = min(shift, max_shift_m)
+    wrap = (r_pupil_m + r_collect_m + shift) / dx_m
     need = max(minimum, int(np.ceil(wrap)), int(np.ceil(2 * r_collect_m / dx_m)) + 4)
     for n in FAST_SIZES:
         if n >= need:
@@ -137,8 +160,28 @@ def fresnel_grid_size(
     raise ValueError(f"a Fresnel grid of {need} pixels is needed; the largest allowed is 8192")
 
 
-def transfer_function(n: int, dx_m: float, wavelength_m: float, z_m: float) -> np.ndarray:
+def transfer_function(
+    n: int,
+    dx_m: float,
+    wavelength_m: float,
+    z_m: float,
+    taper_m: tuple[float, float] | None = None,
+) -> np.ndarray:
     """Fresnel transfer function ``exp(-i pi lambda z |f|^2)`` in FFT order.
+
+    Parameters
+    ----------
+    n : int
+        Grid size [pixels].
+    dx_m : float
+        Pixel size [m].
+    wavelength_m, z_m : float
+        Wavelength and propagation distance [m].
+    taper_m : (float, float), optional
+        ``(d0, d1)`` [m]: the transfer function is multiplied by a raised-cosine
+        roll-off in the displacement ``d = lambda z |f|`` of each spatial frequency,
+        1 up to ``d0`` and 0 beyond ``d1`` (see :func:`escape_taper`). None: no
+        roll-off.
 
     Returns
     -------
@@ -146,7 +189,47 @@ def transfer_function(n: int, dx_m: float, wavelength_m: float, z_m: float) -> n
     """
     f = sfft.fftfreq(n, d=dx_m)
     f2 = f[:, None] ** 2 + f[None, :] ** 2
-    return np.exp(-1j * np.pi * wavelength_m * z_m * f2).astype(np.complex64)
+    h = np.exp(-1j * np.pi * wavelength_m * z_m * f2)
+    if taper_m is not None:
+        d0, d1 = taper_m
+        if not 0.0 < d0 < d1:
+            raise ValueError(f"taper_m must satisfy 0 < d0 < d1, got {taper_m!r}")
+        t = np.clip((wavelength_m * z_m * np.sqrt(f2) - d0) / (d1 - d0), 0.0, 1.0)
+        h *= 0.5 * (1.0 + np.cos(np.pi * t))
+    return h.astype(np.complex64)
+
+
+def escape_taper(
+    r_pupil_m: float, r_collect_m: float, width: float | None = ESCAPE_TAPER
+) -> tuple[float, float] | None:
+    """Displacements [m] between which the sensor's transfer function rolls off.
+
+    Light at spatial frequency ``f`` leaves every pupil point (``|x| <= R``) by
+    ``d = lambda z |f|``; once ``d > R + R_c`` it lands outside the collection
+    disc (radius ``R_c``) from wherever it starts, so no sub-aperture would see it.
+    The roll-off from ``d0 = R + R_c`` to ``d1 = (1 + width) d0`` drops that light
+    before it can wrap around the periodic grid, and the grid then only has to
+    hold displacements up to ``d1`` (:func:`fresnel_grid_size`). A sharp cut
+    (``width`` -> 0) rings: on the paper's system at l = 0.1 m, 1.4" seeing, it
+    changes the signal by 3e-3 of its norm, the 0.2 roll-off by 9e-5.
+
+    Parameters
+    ----------
+    r_pupil_m, r_collect_m : float
+        Pupil radius ``R`` and collection radius ``R_c`` [m].
+    width : float or None
+        Roll-off width as a fraction of ``R + R_c``; None: no roll-off.
+
+    Returns
+    -------
+    (float, float) or None
+    """
+    if width is None:
+        return None
+    if not width > 0:
+        raise ValueError(f"the escape taper width must be > 0 or None, got {width!r}")
+    d0 = r_pupil_m + r_collect_m
+    return d0, (1.0 + width) * d0
 
 
 @dataclass
@@ -360,6 +443,7 @@ def make_curvature_sensor(
     min_grid: int | None = None,
     xp: ModuleType = np,
     compiled: bool | None = None,
+    taper: float | None = ESCAPE_TAPER,
 ) -> CurvatureSensor:
     """Build the curvature sensor for one defocus distance.
 
@@ -391,6 +475,9 @@ def make_curvature_sensor(
     compiled : bool, optional
         Use the fused Numba kernels (default: with NumPy). ``False`` runs the
         array-module code that CuPy also runs.
+    taper : float or None
+        Width of the roll-off that drops light bound outside the collection disc
+        (:func:`escape_taper`); None keeps all frequencies up to Nyquist.
 
     Returns
     -------
@@ -400,9 +487,18 @@ def make_curvature_sensor(
     z = fresnel_distance(focal_length_m, defocus_m)
     r_collect = outer_collection_radius * r_outer_m
     need = int(np.ceil(2 * r_collect / dx_m)) + 2
+    roll_off = escape_taper(r_outer_m, r_collect, taper)
     if grid == "auto":
         floor = max(m, min_grid or 0)
-        n = fresnel_grid_size(dx_m, wavelength_m, z, r_outer_m, r_collect, floor)
+        n = fresnel_grid_size(
+            dx_m,
+            wavelength_m,
+            z,
+            r_outer_m,
+            r_collect,
+            floor,
+            max_shift_m=None if roll_off is None else roll_off[1],
+        )
     else:
         n = int(grid)
         if n < max(need, m):
@@ -417,7 +513,7 @@ def make_curvature_sensor(
     collect_index = np.flatnonzero(labels >= 0)
     return CurvatureSensor(
         n=n,
-        transfer=transfer_function(n, dx_m, wavelength_m, z),
+        transfer=transfer_function(n, dx_m, wavelength_m, z, roll_off),
         pupil_index=np.flatnonzero(big_pupil),
         collect_index=collect_index,
         collect_label=labels.ravel()[collect_index].astype(np.int64),
