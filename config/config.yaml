@@ -16,8 +16,9 @@ wfs:
   outer_collection_radius: 1.6 # outer ring collects light out to 1.6 pupil radii (YAO convention)
   grid: auto                   # Fresnel grid [px]: an int, or "auto" = per defocus, the smallest grid on
                                #   which no light up to Nyquist wraps into the 1.6 R collection disc,
-                               #   a multiple of 16 with factors 2, 3, 5: 960 px at l = 0.1 m, 640 at
-                               #   0.2, 400 at 0.6, 384 from 0.7 m
+                               #   a multiple of 16 with factors 2, 3, 5; light bound outside the disc
+                               #   is rolled off first (curvao.wfs.escape_taper): 640 px at l = 0.1 m
+                               #   and 0.2, 400 at 0.6, 384 from 0.7 m
                                #   (curvao.wfs.fresnel_grid_size; checked in tests/test_wfs.py)
   field_stop_arcsec: 4.0       # sky area per sub-aperture for the sky background (not in the paper)
 
