@@ -18,6 +18,7 @@ from curvao.config import (
     stage_hash,
     validate_config,
 )
+from curvao.system import fresnel_grids
 
 
 configfile: str(Path(workflow.basedir) / "config" / "config.yaml")
@@ -33,9 +34,11 @@ except ConfigError as err:
 # parameter, so Snakemake reruns exactly the stages whose inputs changed.
 HASH = {stage: stage_hash(config, stage) for stage in ("system", "calibration", "bank", "sweep", "longexposure", "fits", "k3", "adaptive")}
 DEFOCUS_LABELS = [defocus_label(value) for value in defocus_values(config)]
+FRESNEL_GRIDS = sorted(set(fresnel_grids(config).values()))
 
 
 include: "workflow/rules/system.smk"
+include: "workflow/rules/fft.smk"
 include: "workflow/rules/bank.smk"
 include: "workflow/rules/sweep.smk"
 include: "workflow/rules/longexposure.smk"

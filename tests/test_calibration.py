@@ -57,3 +57,14 @@ def test_command_matrix_inverts_at_bank_defocus(defocus):
     # the product is the projector on the kept modes: idempotent, trace = kept
     assert np.trace(proj) == pytest.approx(kept, abs=1e-6)
     np.testing.assert_allclose(proj @ proj, proj, atol=1e-8)
+
+
+def test_fresnel_grids_match_the_system_sensors():
+    """fresnel_grids(cfg), from the configuration alone, gives each bank sensor's grid."""
+    from curvao.system import fresnel_grids
+
+    grids = fresnel_grids(paper_config())
+    assert len(grids) == 30 and grids[0.1] == 640 and grids[3.0] == 384
+    system = paper_system()
+    for defocus in (0.1, 0.3, 1.8):
+        assert grids[defocus] == system.sensor(defocus).n

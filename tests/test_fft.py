@@ -105,3 +105,20 @@ def test_scipy_and_fftw_sensors_agree(monkeypatch):
     b = make_curvature_sensor(pupil, **kw).signal(phase)
     assert np.abs(a).max() > 1e-3
     assert np.abs(a - b).max() < 1e-5
+
+
+@pytest.mark.parametrize("backend", ["scipy", "fftw"])
+def test_plan_grids_plans_each_size_once_and_times_it(backend, tmp_path, monkeypatch):
+    if backend == "fftw":
+        pytest.importorskip("pyfftw")
+    monkeypatch.setenv("CURVAO_FFT", backend)
+    monkeypatch.setenv("CURVAO_FFTW_WISDOM", str(tmp_path / "wisdom.json"))
+    monkeypatch.setenv("CURVAO_FFTW_PLANNER", "measure")
+    records = fft.plan_grids([64, 48, 64], repeats=3)
+    assert [r["grid"] for r in records] == [48, 64]
+    assert all(r["transform_ms"] > 0 and r["planning_s"] >= 0 for r in records)
+    if backend == "fftw":
+        # the plans are kept: the wisdom file holds them, and a second call plans nothing new
+        before = (tmp_path / "wisdom.json").read_text()
+        fft.plan_grids([64, 48], repeats=1)
+        assert (tmp_path / "wisdom.json").read_text() == before

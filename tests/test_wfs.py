@@ -279,3 +279,15 @@ def test_photon_noise_variance_matches_photon_count(pupil):
     assert np.mean(ratio) == pytest.approx(1.0, abs=0.02)
     assert np.all(np.abs(ratio - 1) < 0.12)
     assert np.abs(draws.mean(axis=0)).max() < 5 / np.sqrt(per_sub.min() * 4000)
+
+
+def test_sensor_grid_size_is_the_grid_the_sensor_gets(pupil):
+    """The configuration-only grid (used to plan FFTs ahead) equals the sensor's grid."""
+    from curvao.wfs import sensor_grid_size
+
+    for defocus in (0.1, 0.25, 0.6, 2.0):
+        n = sensor_grid_size(DX, LAM, F, defocus, R_OUT, COLLECT, minimum=NIF)
+        assert n == sensor(pupil, defocus).n
+    assert sensor_grid_size(DX, LAM, F, 0.6, R_OUT, COLLECT, grid=420, minimum=NIF) == 420
+    with pytest.raises(ValueError, match="collection disc"):
+        sensor_grid_size(DX, LAM, F, 0.6, R_OUT, COLLECT, grid=300, minimum=NIF)

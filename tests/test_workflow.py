@@ -157,6 +157,22 @@ def test_bank_entries_and_logs(run_dir, cfg):
     assert (run_dir / "logs" / "bank.log").is_file()
 
 
+def test_fft_plans_cover_every_bank_grid(run_dir):
+    """The plans job ran first, alone, for exactly the grids the bank's sensors use."""
+    import json
+
+    doc = json.loads((run_dir / "results" / "fft_plans.json").read_text())
+    bank = xr.open_zarr(run_dir / "results" / "bank.zarr", consolidated=True)
+    assert sorted(r["grid"] for r in doc["grids"]) == sorted(
+        set(int(n) for n in bank["fresnel_grid"].values)
+    )
+    assert all(r["transform_ms"] > 0 for r in doc["grids"])
+    log = (run_dir / ".snakemake" / "log").glob("*.snakemake.log")
+    text = min(log, key=lambda p: p.stat().st_mtime).read_text()  # the first run
+    # Snakemake announces each job as "rule NAME:"; the plans come before any bank entry
+    assert text.index("rule fft_plans:") < text.index("rule bank_entry:")
+
+
 def test_rerun_has_nothing_to_do(run_dir):
     proc = _snakemake(run_dir, TEST_CONFIG, timeout=120)
     assert proc.returncode == 0, _report(proc)

@@ -232,3 +232,52 @@ class FresnelFFT:
         else:
             self.planes[...] = sfft.ifft2(self.planes, norm="forward", workers=1)
         return self.planes
+
+
+def plan_grids(sizes, repeats: int = 20) -> list[dict]:
+    """Plan (or load the kept plans of) every grid size and time its transforms.
+
+    FFTW picks a plan by timing candidates, so a plan made while other jobs load the
+    cores can be a slow one, and it is then kept for every later run: measured on a
+    2-core machine (Xeon, 2.0 GHz), one iteration's 640 px transforms took 14.5-19.1 ms
+    with the plans made beside another job (the bank's second job) and 9.3-10.6 ms
+    with plans made on the idle machine (six runs each, interleaved).
+    The workflow therefore plans all its grids first, in a job that runs alone
+    (rule ``fft_plans``).
+
+    Parameters
+    ----------
+    sizes : iterable of int
+        Grid sizes [pixels].
+    repeats : int
+        Iterations timed per size (forward and inverse transform).
+
+    Returns
+    -------
+    list of dict
+        Per size: ``grid`` [pixels], ``planning_s`` [s] (0 when the plans were kept
+        from an earlier run, up to minutes for a new size with FFTW_PATIENT) and
+        ``transform_ms`` [ms], the median time of one iteration's transforms.
+    """
+    import time
+
+    out = []
+    for n in sorted({int(s) for s in sizes}):
+        t0 = time.perf_counter()
+        engine = FresnelFFT(n)
+        planning = time.perf_counter() - t0
+        engine.field[...] = 1
+        times = []
+        for _ in range(repeats):
+            t = time.perf_counter()
+            engine.forward()
+            engine.inverse()
+            times.append(time.perf_counter() - t)
+        out.append(
+            {
+                "grid": n,
+                "planning_s": round(planning, 3),
+                "transform_ms": round(1e3 * float(np.median(times)), 3),
+            }
+        )
+    return out

@@ -16,8 +16,9 @@ import xarray as xr
 
 from . import dm, turbulence
 from .backend import array_module
+from .config import defocus_values
 from .pupil import make_annular_pupil, make_subaperture_map
-from .wfs import CurvatureSensor, make_curvature_sensor
+from .wfs import CurvatureSensor, make_curvature_sensor, sensor_grid_size
 
 
 def _geometry(cfg: dict) -> dict:
@@ -32,6 +33,29 @@ def _geometry(cfg: dict) -> dict:
         "focal_length": float(tel["focal_ratio"]) * diameter,
         "n_if": int(cfg["dm"]["influence_pixels"]),
         "rings": [int(k) for k in cfg["wfs"]["rings"]],
+    }
+
+
+def fresnel_grids(cfg: dict) -> dict[float, int]:
+    """Fresnel grid [pixels] of the sensor at every defocus of the bank [m].
+
+    The same sizes :meth:`System.sensor` builds, from the configuration alone (the
+    workflow plans their FFTs before the bank is made).
+    """
+    g = _geometry(cfg)
+    w = cfg["wfs"]
+    return {
+        float(d): sensor_grid_size(
+            g["dx"],
+            float(w["wavelength_m"]),
+            g["focal_length"],
+            float(d),
+            g["r_outer"],
+            float(w["outer_collection_radius"]),
+            grid=w["grid"],
+            minimum=g["n_if"],
+        )
+        for d in defocus_values(cfg)
     }
 
 

@@ -429,6 +429,62 @@ def normalised_difference(planes: np.ndarray) -> np.ndarray:
     return np.divide(a - b, total, out=out, where=total > 0)
 
 
+def sensor_grid_size(
+    dx_m: float,
+    wavelength_m: float,
+    focal_length_m: float,
+    defocus_m: float,
+    r_outer_m: float,
+    outer_collection_radius: float,
+    grid: int | str = "auto",
+    minimum: int = 0,
+    taper: float | None = ESCAPE_TAPER,
+) -> int:
+    """Fresnel grid of the sensor at one defocus, as :func:`make_curvature_sensor` picks it.
+
+    Parameters
+    ----------
+    dx_m, wavelength_m, focal_length_m, defocus_m, r_outer_m : float
+        Pupil pixel size, sensing wavelength, focal length, defocus ``l`` and pupil
+        radius [m].
+    outer_collection_radius : float
+        Collection radius in pupil radii.
+    grid : int or "auto"
+        A fixed grid [pixels] (checked to hold the collection disc and ``minimum``),
+        or ``"auto"`` for :func:`fresnel_grid_size`.
+    minimum : int
+        Smallest grid (the phase grid) [pixels].
+    taper : float or None
+        Escape roll-off width (:func:`escape_taper`).
+
+    Returns
+    -------
+    int
+        Grid size [pixels].
+    """
+    z = fresnel_distance(focal_length_m, defocus_m)
+    r_collect = outer_collection_radius * r_outer_m
+    if grid == "auto":
+        roll_off = escape_taper(r_outer_m, r_collect, taper)
+        return fresnel_grid_size(
+            dx_m,
+            wavelength_m,
+            z,
+            r_outer_m,
+            r_collect,
+            minimum,
+            max_shift_m=None if roll_off is None else roll_off[1],
+        )
+    n = int(grid)
+    need = int(np.ceil(2 * r_collect / dx_m)) + 2
+    if n < max(need, minimum):
+        raise ValueError(
+            f"Fresnel grid {n} px cannot hold the collection disc ({need} px) "
+            f"and the pupil grid ({minimum} px)"
+        )
+    return n
+
+
 def make_curvature_sensor(
     pupil: np.ndarray,
     dx_m: float,
@@ -486,26 +542,18 @@ def make_curvature_sensor(
     m = pupil.shape[-1]
     z = fresnel_distance(focal_length_m, defocus_m)
     r_collect = outer_collection_radius * r_outer_m
-    need = int(np.ceil(2 * r_collect / dx_m)) + 2
     roll_off = escape_taper(r_outer_m, r_collect, taper)
-    if grid == "auto":
-        floor = max(m, min_grid or 0)
-        n = fresnel_grid_size(
-            dx_m,
-            wavelength_m,
-            z,
-            r_outer_m,
-            r_collect,
-            floor,
-            max_shift_m=None if roll_off is None else roll_off[1],
-        )
-    else:
-        n = int(grid)
-        if n < max(need, m):
-            raise ValueError(
-                f"Fresnel grid {n} px cannot hold the collection disc ({need} px) "
-                f"and the pupil grid ({m} px)"
-            )
+    n = sensor_grid_size(
+        dx_m,
+        wavelength_m,
+        focal_length_m,
+        defocus_m,
+        r_outer_m,
+        outer_collection_radius,
+        grid=grid,
+        minimum=max(m, min_grid or 0),
+        taper=taper,
+    )
     labels = make_subaperture_map(
         n, dx_m, rings, r_inner_m, r_outer_m, r_inner_collect=0.0, r_outer_collect=r_collect
     )

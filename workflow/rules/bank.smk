@@ -8,6 +8,8 @@ wildcard_constraints:
 rule bank_entry:
     input:
         system="results/system.zarr",
+        # only its existence orders the jobs: new plans change no matrix
+        plans=ancient("results/fft_plans.json"),
     output:
         directory("results/bank/defocus_{defocus}.zarr"),
     params:
