@@ -239,9 +239,10 @@ def plan_grids(sizes, repeats: int = 20) -> list[dict]:
 
     FFTW picks a plan by timing candidates, so a plan made while other jobs load the
     cores can be a slow one, and it is then kept for every later run: measured on a
-    2-core machine (Xeon, 2.0 GHz), one iteration's 640 px transforms took 14.5-19.1 ms
-    with the plans made beside another job (the bank's second job) and 9.3-10.6 ms
-    with plans made on the idle machine (six runs each, interleaved).
+    2-core machine (Xeon, 2.0 GHz), one iteration's 640 px transforms were slower with
+    plans made beside another job (the bank's second job) than with plans made on the
+    idle machine in each of seven alternating pairs of runs, by 1.1x to 1.7x (14.5 against
+    9.6 ms in the quietest pair).
     The workflow therefore plans all its grids first, in a job that runs alone
     (rule ``fft_plans``).
 
