@@ -256,8 +256,9 @@ def plan_grids(sizes, repeats: int = 20) -> list[dict]:
     Returns
     -------
     list of dict
-        Per size: ``grid`` [pixels], ``planning_s`` [s] (0 when the plans were kept
-        from an earlier run, up to minutes for a new size with FFTW_PATIENT) and
+        Per size, in increasing size: ``grid`` [pixels], ``planning_s`` [s] (under a
+        second when the plans were kept from an earlier run, up to minutes for a new
+        size with FFTW_PATIENT) and
         ``transform_ms`` [ms], the median time of one iteration's transforms.
     """
     import time

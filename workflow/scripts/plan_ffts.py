@@ -7,12 +7,12 @@ if __name__ == "__main__":
     log = prepare(smk, threads=1)  # the transforms run on one thread, as in the loops
 
     import json
+    import os
 
     import curvao
     from curvao import fft
 
-    grids = sorted(set(smk.params.grids))
-    records = fft.plan_grids(grids)
+    records = fft.plan_grids(smk.params.grids)
     for r in records:
         log.info(
             "%d px: planned in %.1f s, %.2f ms per iteration",
@@ -25,6 +25,9 @@ if __name__ == "__main__":
         "fft_backend": fft.describe(),
         "grids": records,
     }
-    with open(smk.output[0], "w") as fh:
+    # written beside the output and renamed into place: a reader sees all of it or nothing
+    tmp = f"{smk.output[0]}.tmp{os.getpid()}"
+    with open(tmp, "w") as fh:
         json.dump(doc, fh, indent=2)
         fh.write("\n")
+    os.replace(tmp, smk.output[0])
