@@ -66,6 +66,10 @@ def test_compiled_sensor_equals_array_module_sensor(defocus):
     np.testing.assert_allclose(a, b, rtol=2e-5)
     flat = fast.intensities(np.zeros(fast.n_pupil))  # unaberrated: the light is collected
     assert flat.sum(axis=-1) == pytest.approx([fast.n_pupil] * 2, rel=0.01)
+    # the paper's sensors take H from half its rows, with the same bits as from all of it
+    assert fast._h_folded is not None
+    fast._h_folded = None
+    np.testing.assert_array_equal(fast.intensities(phase), a)
 
 
 def test_pupil_window_matches_screen_window_path():
@@ -121,6 +125,38 @@ def test_split_planes_equals_the_two_products():
     kernels.split_planes(h.view(np.float32), planes.view(np.float32))
     np.testing.assert_allclose(planes[0], spec * h, rtol=0, atol=1e-6)
     np.testing.assert_allclose(planes[1], spec * np.conj(h), rtol=0, atol=1e-6)
+
+
+@pytest.mark.parametrize("n", [48, 51])
+def test_folded_split_is_the_full_split_bit_for_bit(n):
+    """A transfer function of |f| is held exactly by its first n // 2 + 1 rows (even and
+    odd grids, with the escape roll-off), and the folded split gives the same bits."""
+    from curvao.wfs import transfer_function
+
+    rng = np.random.default_rng(8)
+    h = transfer_function(n, 0.036, 0.7e-6, 3e5, taper_m=(0.5, 0.6))
+    assert np.abs(h).min() == 0 < np.abs(h).max()  # the roll-off reaches zero inside the grid
+    folded = kernels.fold_transfer(h)
+    assert folded is not None and folded.shape == (n // 2 + 1, n)
+    spec = (rng.normal(size=(n, n)) + 1j * rng.normal(size=(n, n))).astype(np.complex64)
+    full = np.empty((2, n, n), dtype=np.complex64)
+    halved = np.empty_like(full)
+    full[0] = spec
+    halved[0] = spec
+    kernels.split_planes(h.view(np.float32), full.view(np.float32))
+    kernels.split_planes_folded(folded.view(np.float32), halved.view(np.float32))
+    np.testing.assert_array_equal(halved, full)
+
+
+def test_fold_refuses_a_transfer_function_without_the_symmetry():
+    rng = np.random.default_rng(9)
+    h = np.exp(1j * rng.uniform(0, 2 * np.pi, (16, 16))).astype(np.complex64)
+    assert kernels.fold_transfer(h) is None
+    sym = np.ones((16, 16), dtype=np.complex64)
+    assert kernels.fold_transfer(sym) is not None
+    sym[3, 5] = 2  # one value off its mirror image (row 13)
+    assert kernels.fold_transfer(sym) is None
+    assert kernels.fold_transfer(sym.astype(np.complex128)) is None
 
 
 def test_fused_field_equals_sincos_then_scatter():

@@ -273,6 +273,73 @@ def split_planes(transfer, planes):
         q[2 * k + 1] = ir - ri
 
 
+def fold_transfer(transfer: np.ndarray) -> np.ndarray | None:
+    """The rows ``H[:n//2+1]`` of a transfer function that depends on ``|f|`` only, or
+    None if the other rows are not exactly their mirror images.
+
+    In FFT order frequency ``n - i`` is exactly ``-f_i``, so ``H(f_x^2 + f_y^2)`` has the
+    same bits in rows ``i`` and ``n - i``, and the first ``n // 2 + 1`` rows hold all of it:
+    about half the bytes for :func:`split_planes_folded` to read and keep in cache
+    (0.6 instead of 1.2 MB at 384 px). (The quadrant would hold it too, but reading its
+    rows backwards for the negative ``f_x`` does not vectorise: 2.2-2.8x slower.)
+
+    Parameters
+    ----------
+    transfer : complex64 (n, n)
+
+    Returns
+    -------
+    complex64 (n // 2 + 1, n), C-contiguous, or None
+    """
+    n = transfer.shape[0]
+    if transfer.ndim != 2 or transfer.shape[1] != n or transfer.dtype != np.complex64:
+        return None
+    folded = np.ascontiguousarray(transfer[: n // 2 + 1])
+    if not np.array_equal(folded[np.minimum(np.arange(n), n - np.arange(n))], transfer):
+        return None
+    return folded
+
+
+@numba.njit(cache=True)
+def split_planes_folded(folded, planes):
+    """:func:`split_planes` with ``H`` given by its first ``n // 2 + 1`` rows
+    (:func:`fold_transfer`): the same products, bit for bit, reading half the transfer
+    function (as fast per call as :func:`split_planes` on one idle core: 0.25 against
+    0.27 ms at 384 px).
+
+    Parameters
+    ----------
+    folded : float32 (n // 2 + 1, 2 n)
+        The rows as complex64 viewed as interleaved real/imaginary float32.
+    planes : float32 (2, n, 2 n)
+        As :func:`split_planes`.
+    """
+    n = planes.shape[1]
+    half = n // 2
+    width = 2 * n
+    h = folded.ravel()
+    p = planes[0].ravel()
+    q = planes[1].ravel()
+    for i in range(n):
+        h0 = (i if i <= half else n - i) * width
+        p0 = i * width
+        for k in range(n):
+            a = p0 + 2 * k
+            b = h0 + 2 * k
+            ar = p[a]
+            ai = p[a + 1]
+            hr = h[b]
+            hi = h[b + 1]
+            rr = ar * hr
+            ii = ai * hi
+            ri = ar * hi
+            ir = ai * hr
+            p[a] = rr - ii
+            p[a + 1] = ri + ir
+            q[a] = rr + ii
+            q[a + 1] = ir - ri
+
+
 @numba.njit(cache=True)
 def pupil_window(screen, row0, col0, frac, rows, starts, stops, scale, out):
     """Piston-free phase on the pupil pixels of a screen window moved by the wind.

@@ -318,6 +318,9 @@ class CurvatureSensor:
             grid[:] = -1
             grid[self.collect_index] = self.collect_label
             self._collect_runs = kernels.label_runs(grid.reshape(self.n, self.n))
+            # H depends on |f| only: half its rows hold it exactly, half the bytes that the
+            # loop reads and keeps per field (None: a transfer function without the symmetry)
+            self._h_folded = kernels.fold_transfer(h_plus)
 
     @property
     def fft_engine(self) -> FresnelFFT:
@@ -401,7 +404,11 @@ class CurvatureSensor:
             np.cos(ph, out=self._cos)
             kernels.pupil_field(self._sin, self._cos, *self._pupil_runs, field)
         fft.forward()  # the spectrum is in planes[0]
-        kernels.split_planes(self._h_plus.view(np.float32), fft.planes.view(np.float32))
+        planes = fft.planes.view(np.float32)
+        if self._h_folded is not None:
+            kernels.split_planes_folded(self._h_folded.view(np.float32), planes)
+        else:
+            kernels.split_planes(self._h_plus.view(np.float32), planes)
         planes = fft.inverse()
         kernels.collect_runs(planes.view(np.float32), *self._collect_runs, out)
 
