@@ -1,4 +1,5 @@
-"""The LocalCluster of :func:`curvao.cluster.make_client`: its workers' environment."""
+"""The LocalCluster of :func:`curvao.cluster.make_client`: its workers' environment and
+settings."""
 
 from __future__ import annotations
 
@@ -6,7 +7,7 @@ import os
 
 import pytest
 
-from curvao.cluster import make_client
+from curvao.cluster import QUIET, make_client
 
 
 def _worker_environment() -> dict[str, str | None]:
@@ -28,3 +29,27 @@ def test_local_workers_keep_glibc_adaptive_mmap_threshold():
         cluster.close()
     assert env["MALLOC_TRIM_THRESHOLD_"] is None
     assert env["OMP_NUM_THREADS"] == "1"
+
+
+def _worker_settings() -> dict:
+    import dask
+
+    return {key: dask.config.get(key) for key in QUIET}
+
+
+def test_local_cluster_housekeeping_is_slowed_down():
+    """The workers run with the QUIET settings (no stack profiler, slow ticks), and the
+    settings do not leak into the caller's dask configuration."""
+    import distributed  # noqa: F401  (loads distributed's defaults)
+
+    before = _worker_settings()
+    client, cluster = make_client(1)
+    try:
+        (seen,) = client.run(_worker_settings).values()
+    finally:
+        client.close()
+        cluster.close()
+    for key, value in QUIET.items():
+        assert seen[key] == value, key
+    assert before["distributed.worker.profile.enabled"] is True  # dask's default
+    assert _worker_settings() == before
