@@ -10,7 +10,8 @@ Each kernel fuses what NumPy would do in several passes with temporaries:
   screen window, interpolated, scaled and piston-free;
 * :func:`mean_variance`, :func:`residual_moments`: the loop's residual phase and its
   spatial moments, mean removed before squaring;
-* :func:`split_planes`: the spectra of both defocused planes from one transfer function;
+* :func:`split_planes`: the spectra of both defocused planes from one transfer function
+  (:func:`split_planes_folded`: from half its rows);
 * :func:`collect_runs`: ``|U|^2`` summed over the sub-apertures of both planes, from
   runs of consecutive pixels of one sub-aperture along the grid rows.
 
@@ -240,6 +241,27 @@ def residual_moments(turbulence, mirror, residual):
     return m_var, r_mean, r_var
 
 
+@numba.njit(inline="always")
+def _split_run(h, h0, p, q, p0, count):
+    """``q = p conj(h)``, then ``p = p h``, for ``count`` interleaved complex values from
+    float32 offset ``h0`` of ``h`` and ``p0`` of ``p`` and ``q``."""
+    for k in range(count):
+        a = p0 + 2 * k
+        b = h0 + 2 * k
+        ar = p[a]
+        ai = p[a + 1]
+        hr = h[b]
+        hi = h[b + 1]
+        rr = ar * hr
+        ii = ai * hi
+        ri = ar * hi
+        ir = ai * hr
+        p[a] = rr - ii
+        p[a + 1] = ri + ir
+        q[a] = rr + ii
+        q[a + 1] = ir - ri
+
+
 @numba.njit(cache=True)
 def split_planes(transfer, planes):
     """Both defocused spectra from the one in ``planes[0]``, in place:
@@ -256,21 +278,7 @@ def split_planes(transfer, planes):
         The two complex64 planes, likewise; ``planes[0]`` holds the spectrum ``S``.
     """
     h = transfer.ravel()
-    p = planes[0].ravel()
-    q = planes[1].ravel()
-    for k in range(h.size // 2):
-        ar = p[2 * k]
-        ai = p[2 * k + 1]
-        hr = h[2 * k]
-        hi = h[2 * k + 1]
-        rr = ar * hr
-        ii = ai * hi
-        ri = ar * hi
-        ir = ai * hr
-        p[2 * k] = rr - ii
-        p[2 * k + 1] = ri + ir
-        q[2 * k] = rr + ii
-        q[2 * k + 1] = ir - ri
+    _split_run(h, 0, planes[0].ravel(), planes[1].ravel(), 0, h.size // 2)
 
 
 def fold_transfer(transfer: np.ndarray) -> np.ndarray | None:
@@ -321,23 +329,7 @@ def split_planes_folded(folded, planes):
     p = planes[0].ravel()
     q = planes[1].ravel()
     for i in range(n):
-        h0 = (i if i <= half else n - i) * width
-        p0 = i * width
-        for k in range(n):
-            a = p0 + 2 * k
-            b = h0 + 2 * k
-            ar = p[a]
-            ai = p[a + 1]
-            hr = h[b]
-            hi = h[b + 1]
-            rr = ar * hr
-            ii = ai * hi
-            ri = ar * hi
-            ir = ai * hr
-            p[a] = rr - ii
-            p[a + 1] = ri + ir
-            q[a] = rr + ii
-            q[a + 1] = ir - ri
+        _split_run(h, (i if i <= half else n - i) * width, p, q, i * width, n)
 
 
 @numba.njit(cache=True)
