@@ -4,7 +4,13 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
+import pytest
+
 from curvao import bench
+from curvao.bank import make_bank_entry
+from curvao.simulate import run_loop, run_loops
+from paper_system import paper_config, paper_system
 
 
 def test_bench_loop_keys_and_baseline_agreement(tmp_path, capsys):
@@ -16,5 +22,39 @@ def test_bench_loop_keys_and_baseline_agreement(tmp_path, capsys):
     for key in ("iter_per_s", "fft_seconds_per_iter", "lockstep_loop_iter_per_s", "peak_rss_mb"):
         assert printed[key] > 0, key
     assert printed["overhead_ratio"] > 1.0  # the FFTs are part of the iteration
+    lo, hi = printed["fft_seconds_per_iter_range"]
+    assert 0 < lo <= printed["fft_seconds_per_iter"] <= hi
+    assert printed["lockstep_fft_seconds_per_iter"] > 0
     # noise-free, the plain NumPy loop and curvao's give the same Strehl series
     assert printed["baseline_max_strehl_difference"] < 1e-5
+
+
+def test_fft_probe_leaves_the_loops_numbers_unchanged():
+    """Bursts of FFT timing between iterations (photon noise, compiled path, one loop and
+    a lockstep pair) leave every Strehl and rms value bit for bit as without them."""
+    system = paper_system()
+    cm = make_bank_entry(system, paper_config(), 0.6)["command_matrix"].values
+    sensor = system.sensor(0.6)
+    kw = dict(iterations=30, sensor=sensor)
+    plain = run_loop(system, cm, 0.8, 0.6, 0.5, **kw)
+    probe = bench.FFTProbe(sensor, every=7, repeats=2)
+    probed = run_loop(system, cm, 0.8, 0.6, 0.5, progress=probe, **kw)
+    assert len(probe.samples) == 4 and probe.spent > 0  # after iterations 7, 14, 21, 28
+    np.testing.assert_array_equal(probed.strehl_series, plain.strehl_series)
+    np.testing.assert_array_equal(probed.residual_rms, plain.residual_rms)
+    lo, hi = probe.spread()
+    assert 0 < lo <= probe.seconds() <= hi
+    pair = run_loops(system, cm, 0.8, 0.6, [0.3, 0.6], **kw)
+    probe = bench.FFTProbe(sensor, every=10, repeats=2)
+    pair_probed = run_loops(system, cm, 0.8, 0.6, [0.3, 0.6], progress=probe, **kw)
+    assert len(probe.samples) == 3
+    for a, b in zip(pair, pair_probed, strict=True):
+        np.testing.assert_array_equal(a.strehl_series, b.strehl_series)
+        np.testing.assert_array_equal(a.mirror_variance, b.mirror_variance)
+
+
+def test_fft_probe_refuses_bad_settings():
+    with pytest.raises(ValueError, match="every"):
+        bench.FFTProbe(None, every=0)
+    with pytest.raises(RuntimeError, match="no burst"):
+        bench.FFTProbe(None).seconds()

@@ -8,12 +8,16 @@ Prints one JSON object. Everything is measured in this run, on this machine:
     one core.
 ``fft_seconds_per_iter``
     The transforms one iteration needs (one forward, two inverse, on the sensor's grid),
-    timed alone on the sensor's own work arrays.
+    timed alone on the sensor's own work arrays, in short bursts between the loop's
+    iterations (:class:`FFTProbe`): a machine whose speed drifts over minutes then gives
+    a ratio of two times from the same minutes. ``fft_seconds_per_iter_range`` is the
+    fastest and the slowest burst, a measure of that drift within the run.
 ``overhead_ratio``
-    Iteration time / ``fft_seconds_per_iter``.
+    Iteration time (the bursts left out) / ``fft_seconds_per_iter``.
 ``lockstep_loop_iter_per_s``, ``lockstep_overhead_ratio``
     The same per loop iteration of one sweep task (10 gains in lockstep sharing the
-    turbulence and one mirror product, :func:`curvao.simulate.run_loops`), one core.
+    turbulence and one mirror product, :func:`curvao.simulate.run_loops`), one core,
+    against its own bursts (``lockstep_fft_seconds_per_iter``).
 ``baseline_iter_per_s``, ``baseline_ratio``
     The same loop written the straightforward way (:func:`baseline_loop`) on the same
     inputs, and ``iter_per_s`` over it. ``baseline_max_strehl_difference`` checks that
@@ -110,13 +114,17 @@ def baseline_loop(system, cmat, seeing, defocus, gain, iterations):
     return iterations / (time.perf_counter() - t0), strehl
 
 
-def time_ffts(sensor, repeats: int = 200) -> float:
-    """Seconds for the transforms of one iteration on the sensor's own engine."""
+def time_ffts(sensor, repeats: int = 200, warmup: int = 5) -> float:
+    """Seconds for the transforms of one iteration on the sensor's own engine.
+
+    The engine's work arrays are overwritten (the field with the pupil, zero outside it,
+    as the sensor leaves it), so this may run between two iterations of a loop.
+    """
     eng = sensor.fft_engine
     xp = sensor.xp
     eng.field[...] = 0
     eng.field.reshape(-1)[xp.asarray(sensor.pupil_index)] = 1
-    for _ in range(5):
+    for _ in range(warmup):
         eng.forward()
         eng.planes[...] = 1
         eng.inverse()
@@ -127,6 +135,54 @@ def time_ffts(sensor, repeats: int = 200) -> float:
         eng.inverse()
     _sync(xp)
     return (time.perf_counter() - t0) / repeats
+
+
+class FFTProbe:
+    """A loop's ``progress`` callback that times the sensor's transforms now and then.
+
+    After every ``every``-th iteration it runs :func:`time_ffts` with ``repeats``
+    transforms; the seconds it spends doing so are summed in :attr:`spent`,
+    for the caller to take off the loop's time. The loop's numbers are unchanged: every
+    iteration overwrites the work arrays the probe uses.
+
+    Parameters
+    ----------
+    sensor : CurvatureSensor
+        The loop's sensor.
+    every : int
+        Loop iterations between two bursts.
+    repeats : int
+        Iterations' transforms timed per burst (after two untimed ones).
+    """
+
+    def __init__(self, sensor, every: int = 100, repeats: int = 15) -> None:
+        if every < 1 or repeats < 1:
+            raise ValueError(f"every ({every}) and repeats ({repeats}) must be >= 1")
+        self.sensor = sensor
+        self.every = every
+        self.repeats = repeats
+        self.samples: list[float] = []
+        self.spent = 0.0
+
+    def burst(self) -> None:
+        """Time one burst now."""
+        t0 = time.perf_counter()
+        self.samples.append(time_ffts(self.sensor, self.repeats, warmup=2))
+        self.spent += time.perf_counter() - t0
+
+    def __call__(self, t: int, iterations: int) -> None:
+        if t % self.every == 0:
+            self.burst()
+
+    def seconds(self) -> float:
+        """Mean seconds of one iteration's transforms over the bursts."""
+        if not self.samples:
+            raise RuntimeError("no burst was timed")
+        return float(np.mean(self.samples))
+
+    def spread(self) -> list[float]:
+        """``[fastest, slowest]`` burst [s]."""
+        return [float(min(self.samples)), float(max(self.samples))]
 
 
 def _sync(xp) -> None:
@@ -152,6 +208,7 @@ def bench_loop(args) -> dict:
     system, cmat = _loop_inputs(cfg, args.defocus, args.device)
     sensor = system.sensor(args.defocus)
     run_loop(system, cmat, args.seeing, args.defocus, args.gain, iterations=20, sensor=sensor)
+    probe = FFTProbe(sensor, every=max(args.iterations // 10, 1))
     t0 = time.perf_counter()
     res = run_loop(
         system,
@@ -162,12 +219,13 @@ def bench_loop(args) -> dict:
         iterations=args.iterations,
         sensor=sensor,
         keep_voltages=False,
+        progress=probe,
     )
-    per_iter = (time.perf_counter() - t0) / args.iterations
-    fft_s = time_ffts(sensor)
+    per_iter = (time.perf_counter() - t0 - probe.spent) / args.iterations
+    fft_s = probe.seconds()
     lockstep = None
     if args.device == "cpu":
-        lockstep = _lockstep_seconds(system, cmat, sensor, sweep_axes(cfg)[2], args)
+        lockstep, lock_fft = _lockstep_seconds(system, cmat, sensor, sweep_axes(cfg)[2], args)
     out = {
         "device": args.device,
         "pupil_pixels": int(cfg["telescope"]["pupil_pixels"]),
@@ -180,13 +238,15 @@ def bench_loop(args) -> dict:
         "iterations": args.iterations,
         "iter_per_s": 1.0 / per_iter,
         "fft_seconds_per_iter": fft_s,
+        "fft_seconds_per_iter_range": probe.spread(),
         "overhead_ratio": per_iter / fft_s,
         "strehl": res.strehl,
     }
     if lockstep is not None:
         out.update(
             lockstep_loop_iter_per_s=1.0 / lockstep,
-            lockstep_overhead_ratio=lockstep / fft_s,
+            lockstep_fft_seconds_per_iter=lock_fft,
+            lockstep_overhead_ratio=lockstep / lock_fft,
         )
     if args.device == "cpu" and args.baseline_iterations > 0:
         n_base = args.baseline_iterations
@@ -204,17 +264,28 @@ def bench_loop(args) -> dict:
     return out
 
 
-def _lockstep_seconds(system, cmat, sensor, gains, args) -> float:
+def _lockstep_seconds(system, cmat, sensor, gains, args) -> tuple[float, float]:
     """Seconds per loop iteration of one sweep task: the sweep's gains (0.1 .. 1.0 by
     default) in lockstep (:func:`curvao.simulate.run_loops`, as the sweep runs them), one
-    core, this process."""
+    core, this process; and one iteration's transforms timed between its iterations."""
     from .simulate import run_loops
 
     n_it = max(args.iterations // 5, 20)
     run_loops(system, cmat, args.seeing, args.defocus, gains, iterations=10, sensor=sensor)
+    probe = FFTProbe(sensor, every=max(n_it // 10, 1))
     t0 = time.perf_counter()
-    run_loops(system, cmat, args.seeing, args.defocus, gains, iterations=n_it, sensor=sensor)
-    return (time.perf_counter() - t0) / (n_it * gains.size)
+    run_loops(
+        system,
+        cmat,
+        args.seeing,
+        args.defocus,
+        gains,
+        iterations=n_it,
+        sensor=sensor,
+        progress=probe,
+    )
+    elapsed = time.perf_counter() - t0 - probe.spent
+    return elapsed / (n_it * gains.size), probe.seconds()
 
 
 def _sweep_config(iterations: int) -> dict:

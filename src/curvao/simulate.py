@@ -176,12 +176,14 @@ def run_loops(
     seed: int | None = None,
     sensor: CurvatureSensor | None = None,
     abort_ratio: float | None = None,
+    progress: Callable[[int, int], None] | None = None,
 ) -> list[LoopResult]:
     """Closed loops at several gains of one (seeing, defocus), in lockstep.
 
     Each loop has the noise seed :func:`run_loop` would give it and sees the same
     turbulence; see :func:`curvao.loop.run_closed_loops` for what is shared.
-    Voltage histories are not kept.
+    Voltage histories are not kept. ``progress(t, iterations)`` is called after each
+    iteration of the batch.
     """
     n_it, discard, seed, limit = _loop_settings(system, iterations, seed)
     sensor = system.sensor(defocus_m) if sensor is None else sensor
@@ -200,5 +202,6 @@ def run_loops(
         rngs=[np.random.default_rng(loop_seed(seed, seeing_arcsec, defocus_m, g)) for g in gains],
         voltage_limit=limit,
         keep_voltages=False,
+        progress=progress,
         abort_ratio=abort_ratio,
     )
