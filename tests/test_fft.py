@@ -122,3 +122,28 @@ def test_plan_grids_plans_each_size_once_and_times_it(backend, tmp_path, monkeyp
         before = (tmp_path / "wisdom.json").read_text()
         fft.plan_grids([64, 48], repeats=1)
         assert (tmp_path / "wisdom.json").read_text() == before
+
+
+@pytest.mark.parametrize("backend", ["scipy", "fftw"])
+def test_timing_an_engine_between_measurements_changes_nothing(backend, monkeypatch):
+    """time_iteration leaves the field zero, so a sensor measures the same bits after it."""
+    if backend == "fftw":
+        pytest.importorskip("pyfftw")
+    from curvao.wfs import make_curvature_sensor
+
+    monkeypatch.setenv("CURVAO_FFT", backend)
+    m, dx = 64, 0.125
+    yy, xx = np.indices((m, m)) - m // 2
+    pupil = np.hypot(xx, yy) * dx <= 3.95
+    s = make_curvature_sensor(pupil, dx, 0.5e-6, 7.9 * 14, 0.6, (8, 16), 0.6, 3.95, 1.6)
+    phase = np.random.default_rng(2).standard_normal(int(pupil.sum())).astype(np.float32)
+    before = np.empty((2, s.n_sub))
+    after = np.empty((2, s.n_sub))
+    s.measure(phase, before)
+    seconds = s.fft_engine.time_iteration(repeats=3, warmup=1)
+    assert seconds > 0
+    assert not s.fft_engine.field.any()
+    s.measure(phase, after)
+    np.testing.assert_array_equal(after, before)
+    with pytest.raises(ValueError, match="repeats"):
+        s.fft_engine.time_iteration(repeats=0)

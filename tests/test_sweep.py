@@ -82,6 +82,9 @@ def test_interrupted_sweep_resumes_to_the_uninterrupted_result(stores, tmp_path)
     done = run_full(cfg, root, work, n_workers=1, report=lines.append)
     assert done.all()
     assert f"{n_seeing * n_defocus - 2} to run" in lines[0]
+    # each task's time against its transforms timed beside it, and the run's total
+    assert all("x its FFTs alone" in line for line in lines[1:-1])
+    assert f"sweep: {n_seeing * n_defocus - 2} tasks ran" in lines[-1]
     result = finalize(work, tmp_path / "final.zarr", cfg).load()
     for name in ("strehl", "residual_rms", "turbulence_rms", "dm_phase_variance", "diverged"):
         np.testing.assert_array_equal(result[name].values, ref[name].values, err_msg=name)

@@ -114,36 +114,13 @@ def baseline_loop(system, cmat, seeing, defocus, gain, iterations):
     return iterations / (time.perf_counter() - t0), strehl
 
 
-def time_ffts(sensor, repeats: int = 200, warmup: int = 5) -> float:
-    """Seconds for the transforms of one iteration on the sensor's own engine.
-
-    The engine's work arrays are overwritten (the field with the pupil, zero outside it,
-    as the sensor leaves it), so this may run between two iterations of a loop.
-    """
-    eng = sensor.fft_engine
-    xp = sensor.xp
-    eng.field[...] = 0
-    eng.field.reshape(-1)[xp.asarray(sensor.pupil_index)] = 1
-    for _ in range(warmup):
-        eng.forward()
-        eng.planes[...] = 1
-        eng.inverse()
-    _sync(xp)
-    t0 = time.perf_counter()
-    for _ in range(repeats):
-        eng.forward()
-        eng.inverse()
-    _sync(xp)
-    return (time.perf_counter() - t0) / repeats
-
-
 class FFTProbe:
     """A loop's ``progress`` callback that times the sensor's transforms now and then.
 
-    After every ``every``-th iteration it runs :func:`time_ffts` with ``repeats``
-    transforms; the seconds it spends doing so are summed in :attr:`spent`,
-    for the caller to take off the loop's time. The loop's numbers are unchanged: every
-    iteration overwrites the work arrays the probe uses.
+    After every ``every``-th iteration it times ``repeats`` iterations' transforms on the
+    sensor's engine (:meth:`curvao.fft.FresnelFFT.time_iteration`); the seconds it spends
+    doing so are summed in :attr:`spent`, for the caller to take off the loop's time. The
+    loop's numbers are unchanged: every iteration writes the work arrays afresh.
 
     Parameters
     ----------
@@ -152,7 +129,8 @@ class FFTProbe:
     every : int
         Loop iterations between two bursts.
     repeats : int
-        Iterations' transforms timed per burst (after two untimed ones).
+        Iterations' transforms timed per burst (after two untimed ones); a burst gives
+        their median.
     """
 
     def __init__(self, sensor, every: int = 100, repeats: int = 15) -> None:
@@ -167,7 +145,7 @@ class FFTProbe:
     def burst(self) -> None:
         """Time one burst now."""
         t0 = time.perf_counter()
-        self.samples.append(time_ffts(self.sensor, self.repeats, warmup=2))
+        self.samples.append(self.sensor.fft_engine.time_iteration(self.repeats, warmup=2))
         self.spent += time.perf_counter() - t0
 
     def __call__(self, t: int, iterations: int) -> None:
@@ -175,7 +153,7 @@ class FFTProbe:
             self.burst()
 
     def seconds(self) -> float:
-        """Mean seconds of one iteration's transforms over the bursts."""
+        """Mean over the bursts of one iteration's transforms [s]."""
         if not self.samples:
             raise RuntimeError("no burst was timed")
         return float(np.mean(self.samples))
@@ -183,11 +161,6 @@ class FFTProbe:
     def spread(self) -> list[float]:
         """``[fastest, slowest]`` burst [s]."""
         return [float(min(self.samples)), float(max(self.samples))]
-
-
-def _sync(xp) -> None:
-    if xp.__name__ == "cupy":
-        xp.cuda.Device().synchronize()
 
 
 def _loop_inputs(cfg: dict, defocus: float, device: str):

@@ -43,6 +43,7 @@ import hashlib
 import json
 import os
 import platform
+import time
 from pathlib import Path
 
 import numpy as np
@@ -233,6 +234,37 @@ class FresnelFFT:
             self.planes[...] = sfft.ifft2(self.planes, norm="forward", workers=1)
         return self.planes
 
+    def time_iteration(self, repeats: int = 20, warmup: int = 2) -> float:
+        """Median seconds [s] of one iteration's transforms (:meth:`forward`, then
+        :meth:`inverse`), timed now on these work arrays.
+
+        The field is filled with ones for the timing and left zero afterwards, as a new
+        engine's; the planes are left overwritten. It may therefore run between two of a
+        sensor's measurements, which write the pupil pixels and both planes afresh.
+
+        Parameters
+        ----------
+        repeats : int
+            Iterations timed.
+        warmup : int
+            Untimed iterations before them.
+        """
+        if repeats < 1 or warmup < 0:
+            raise ValueError(f"repeats ({repeats}) must be >= 1 and warmup ({warmup}) >= 0")
+        gpu = self.backend == "cupy"
+        self.field[...] = 1
+        times = []
+        for k in range(warmup + repeats):
+            t = time.perf_counter()
+            self.forward()
+            self.inverse()
+            if gpu:
+                self.xp.cuda.Device().synchronize()
+            if k >= warmup:
+                times.append(time.perf_counter() - t)
+        self.field[...] = 0
+        return float(np.median(times))
+
 
 def plan_grids(sizes, repeats: int = 20) -> list[dict]:
     """Plan (or load the kept plans of) every grid size and time its transforms.
@@ -261,25 +293,17 @@ def plan_grids(sizes, repeats: int = 20) -> list[dict]:
         size with FFTW_PATIENT) and
         ``transform_ms`` [ms], the median time of one iteration's transforms.
     """
-    import time
-
     out = []
     for n in sorted({int(s) for s in sizes}):
         t0 = time.perf_counter()
         engine = FresnelFFT(n)
         planning = time.perf_counter() - t0
-        engine.field[...] = 1
-        times = []
-        for _ in range(repeats):
-            t = time.perf_counter()
-            engine.forward()
-            engine.inverse()
-            times.append(time.perf_counter() - t)
+        seconds = engine.time_iteration(repeats)
         out.append(
             {
                 "grid": n,
                 "planning_s": round(planning, 3),
-                "transform_ms": round(1e3 * float(np.median(times)), 3),
+                "transform_ms": round(1e3 * seconds, 3),
             }
         )
     return out

@@ -45,6 +45,7 @@ from .cluster import make_client
 from .config import config_hash, stage_hash, sweep_axes
 from .simulate import run_loops
 from .system import System
+from .wfs import CurvatureSensor
 
 log = logging.getLogger("curvao.sweep")
 
@@ -99,9 +100,16 @@ def loop_summary(res, divergence_ratio: float) -> dict[str, float | bool]:
 
 
 def run_task(
-    system: System, cmat: np.ndarray, seeing: float, defocus: float, gains: np.ndarray
+    system: System,
+    cmat: np.ndarray,
+    seeing: float,
+    defocus: float,
+    gains: np.ndarray,
+    sensor: CurvatureSensor | None = None,
 ) -> dict[str, np.ndarray]:
-    """All gains of one (seeing, defocus): arrays of shape (n_gain,) per variable."""
+    """All gains of one (seeing, defocus): arrays of shape (n_gain,) per variable of
+    :data:`RESULT_VARIABLES`, and ``iterations_run`` (iterations each loop ran: all, or
+    fewer where it was stopped early; not stored)."""
     ratio = float(system.cfg["sweep"]["divergence_ratio"])
     abort = system.cfg["sweep"].get("abort_ratio")
     results = run_loops(
@@ -110,10 +118,15 @@ def run_task(
         seeing,
         defocus,
         gains,
+        sensor=sensor,
         abort_ratio=None if abort is None else float(abort),
     )
     rows = [loop_summary(res, ratio) for res in results]
-    return {k: np.array([r[k] for r in rows]) for k in RESULT_VARIABLES}
+    out = {k: np.array([r[k] for r in rows]) for k in RESULT_VARIABLES}
+    out["iterations_run"] = np.array(
+        [r.strehl_series.size if r.aborted_at is None else r.aborted_at for r in results]
+    )
+    return out
 
 
 # ---------------------------------------------------------------------------
@@ -147,14 +160,32 @@ def _worker_inputs(system_path: str, bank_path: str, cfg: dict) -> tuple[System,
 
 def worker_task(
     system_path: str, bank_path: str, cfg: dict, i: int, j: int
-) -> tuple[int, int, dict[str, np.ndarray], float]:
-    """Dask task: run task (i, j) from the stores; returns (i, j, results, seconds)."""
+) -> tuple[int, int, dict[str, np.ndarray], float, float]:
+    """Dask task: run task (i, j) from the stores.
+
+    Returns
+    -------
+    i, j : int
+    results : dict
+        As :func:`run_task`.
+    seconds : float
+        Wall time of the task on its worker [s].
+    fft_seconds : float
+        What the task's transforms alone take [s]: one iteration's, timed on this worker
+        just before the task (:meth:`curvao.fft.FresnelFFT.time_iteration`, 10 repeats),
+        times the loop iterations the task ran. ``seconds / fft_seconds`` is the task's
+        overhead over its FFT floor, measured at the same time on the same core, so it
+        holds where the machine's speed drifts.
+    """
     t0 = time.perf_counter()
     system, bank = _worker_inputs(system_path, bank_path, cfg)
     seeing, defocus, gains = sweep_axes(cfg)
     cmat = np.asarray(select_defocus(bank, float(defocus[j]))["command_matrix"].values)
-    out = run_task(system, cmat, float(seeing[i]), float(defocus[j]), gains)
-    return i, j, out, time.perf_counter() - t0
+    sensor = system.sensor(float(defocus[j]))
+    fft_one = sensor.fft_engine.time_iteration(repeats=10)
+    out = run_task(system, cmat, float(seeing[i]), float(defocus[j]), gains, sensor=sensor)
+    fft_seconds = fft_one * float(out["iterations_run"].sum())
+    return i, j, out, time.perf_counter() - t0, fft_seconds
 
 
 # ---------------------------------------------------------------------------
@@ -440,12 +471,13 @@ def run_sweep(
         ]
         t0 = time.perf_counter()
         finished = 0
+        task_s = fft_s = 0.0
         failed: list[str] = []
         for fut in as_completed(futures):
             try:
                 # a result lost with its worker after completion ("lost") is recomputed by
                 # the scheduler; result() waits for that
-                i, j, result, seconds = fut.result()
+                i, j, result, seconds, fft_seconds = fut.result()
             except Exception as err:  # the task's own error, KilledWorker, CancelledError
                 why = f"{type(err).__name__}: {err}"
                 failed.append(f"{fut.key}: {why}")
@@ -455,12 +487,21 @@ def run_sweep(
             done[row_of[i], j] = True
             fut.release()
             finished += 1
+            task_s += seconds
+            fft_s += fft_seconds
             elapsed = time.perf_counter() - t0
             left = len(todo) - finished - len(failed)
             eta = elapsed / finished * left
             report(
-                f"sweep: task seeing[{i}] defocus[{j}] in {seconds:.1f} s; "
+                f"sweep: task seeing[{i}] defocus[{j}] in {seconds:.1f} s "
+                f"({seconds / fft_seconds:.2f}x its FFTs alone); "
                 f"{int(done.sum())}/{total} done, elapsed {elapsed:.0f} s, eta {eta:.0f} s"
+            )
+        if finished:
+            report(
+                f"sweep: {finished} tasks ran {task_s:.0f} core-s in {elapsed:.0f} s; "
+                f"their FFTs alone, timed beside each task, {fft_s:.0f} core-s "
+                f"({task_s / fft_s:.2f}x)"
             )
     finally:
         client.close()
