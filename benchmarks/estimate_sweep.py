@@ -9,7 +9,10 @@ For every defocus of the sweep it times one sweep task shortened to ``--iteratio
 (all gains in lockstep, one core, 0.8" seeing, photon noise as configured, diverged loops
 stopped as configured) on the automatic Fresnel grid, then multiplies by the number of
 tasks and iterations the sweep runs at that defocus and divides by the number of
-workers. A measured run is better: ``benchmarks/sweep_timing.yaml``.
+workers. Beside each timing it times one iteration's transforms on the same grid (before
+and after the loops, averaged), so every line also gives the loops' overhead over their
+FFTs and the total gives the FFT floor of the sweep, both from the same minutes. A
+measured run is better: ``benchmarks/sweep_timing.yaml``.
 """
 
 from __future__ import annotations
@@ -45,7 +48,7 @@ def main() -> int:
     seeing, defocus, gains = sweep_axes(cfg)
     n_it = int(cfg["loop"]["iterations"])
     rows = []
-    total = 0.0
+    total = floor = 0.0
     for d in defocus:
         d = float(d)
         cmat = make_bank_entry(system, cfg, d)["command_matrix"].values
@@ -53,28 +56,35 @@ def main() -> int:
         abort = cfg["sweep"].get("abort_ratio")
         kw = dict(sensor=sensor, abort_ratio=None if abort is None else float(abort))
         run_loops(system, cmat, 0.8, d, gains, iterations=20, **kw)
+        fft_before = sensor.fft_engine.time_iteration(20)
         t0 = time.perf_counter()
         run_loops(system, cmat, 0.8, d, gains, iterations=args.iterations, **kw)
         per_it = (time.perf_counter() - t0) / args.iterations / gains.size
-        core_s = per_it * n_it * seeing.size * gains.size
+        fft_s = 0.5 * (fft_before + sensor.fft_engine.time_iteration(20))
+        loop_its = n_it * seeing.size * gains.size
+        core_s = per_it * loop_its
         total += core_s
+        floor += fft_s * loop_its
         rows.append(
             {
                 "defocus_m": d,
                 "grid": sensor.n,
                 "iter_per_s": 1 / per_it,
+                "fft_ms": 1e3 * fft_s,
+                "overhead_ratio": per_it / fft_s,
                 "core_hours": core_s / 3600,
             }
         )
         print(
             f"l = {d:.2f} m  grid {sensor.n:4d} px  {1 / per_it:6.1f} it/s  "
-            f"{core_s / 3600:6.2f} core-h",
+            f"FFTs {1e3 * fft_s:5.2f} ms ({per_it / fft_s:.2f}x)  {core_s / 3600:6.2f} core-h",
             flush=True,
         )
     out = {
         "loops": int(seeing.size * defocus.size * gains.size),
         "iterations_per_loop": n_it,
         "core_hours": total / 3600,
+        "fft_floor_core_hours": floor / 3600,
         "workers": args.workers,
         "wall_hours": total / 3600 / args.workers,
         "per_defocus": rows,
