@@ -9,6 +9,7 @@ import pytest
 
 from curvao import bench
 from curvao.bank import make_bank_entry
+from curvao.fft import FFTProbe
 from curvao.simulate import run_loop, run_loops
 from paper_system import paper_config, paper_system
 
@@ -37,7 +38,7 @@ def test_fft_probe_leaves_the_loops_numbers_unchanged():
     sensor = system.sensor(0.6)
     kw = dict(iterations=30, sensor=sensor)
     plain = run_loop(system, cm, 0.8, 0.6, 0.5, **kw)
-    probe = bench.FFTProbe(sensor, every=7, repeats=2)
+    probe = FFTProbe(sensor.fft_engine, every=7, repeats=2)
     probed = run_loop(system, cm, 0.8, 0.6, 0.5, progress=probe, **kw)
     assert len(probe.samples) == 4 and probe.spent > 0  # after iterations 7, 14, 21, 28
     np.testing.assert_array_equal(probed.strehl_series, plain.strehl_series)
@@ -45,7 +46,7 @@ def test_fft_probe_leaves_the_loops_numbers_unchanged():
     lo, hi = probe.spread()
     assert 0 < lo <= probe.seconds() <= hi
     pair = run_loops(system, cm, 0.8, 0.6, [0.3, 0.6], **kw)
-    probe = bench.FFTProbe(sensor, every=10, repeats=2)
+    probe = FFTProbe(sensor.fft_engine, every=10, repeats=2)
     pair_probed = run_loops(system, cm, 0.8, 0.6, [0.3, 0.6], progress=probe, **kw)
     assert len(probe.samples) == 3
     for a, b in zip(pair, pair_probed, strict=True):
@@ -55,6 +56,6 @@ def test_fft_probe_leaves_the_loops_numbers_unchanged():
 
 def test_fft_probe_refuses_bad_settings():
     with pytest.raises(ValueError, match="every"):
-        bench.FFTProbe(None, every=0)
+        FFTProbe(None, every=0)
     with pytest.raises(RuntimeError, match="no burst"):
-        bench.FFTProbe(None).seconds()
+        FFTProbe(None).seconds()

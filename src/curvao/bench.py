@@ -9,9 +9,10 @@ Prints one JSON object. Everything is measured in this run, on this machine:
 ``fft_seconds_per_iter``
     The transforms one iteration needs (one forward, two inverse, on the sensor's grid),
     timed alone on the sensor's own work arrays, in short bursts between the loop's
-    iterations (:class:`FFTProbe`): a machine whose speed drifts over minutes then gives
-    a ratio of two times from the same minutes. ``fft_seconds_per_iter_range`` is the
-    fastest and the slowest burst, a measure of that drift within the run.
+    iterations (:class:`curvao.fft.FFTProbe`): a machine whose speed drifts over
+    minutes then gives a ratio of two times from the same minutes.
+    ``fft_seconds_per_iter_range`` is the fastest and the slowest burst, a measure of
+    that drift within the run.
 ``overhead_ratio``
     Iteration time (the bursts left out) / ``fft_seconds_per_iter``.
 ``lockstep_loop_iter_per_s``, ``lockstep_overhead_ratio``
@@ -114,55 +115,6 @@ def baseline_loop(system, cmat, seeing, defocus, gain, iterations):
     return iterations / (time.perf_counter() - t0), strehl
 
 
-class FFTProbe:
-    """A loop's ``progress`` callback that times the sensor's transforms now and then.
-
-    After every ``every``-th iteration it times ``repeats`` iterations' transforms on the
-    sensor's engine (:meth:`curvao.fft.FresnelFFT.time_iteration`); the seconds it spends
-    doing so are summed in :attr:`spent`, for the caller to take off the loop's time. The
-    loop's numbers are unchanged: every iteration writes the work arrays afresh.
-
-    Parameters
-    ----------
-    sensor : CurvatureSensor
-        The loop's sensor.
-    every : int
-        Loop iterations between two bursts.
-    repeats : int
-        Iterations' transforms timed per burst (after two untimed ones); a burst gives
-        their median.
-    """
-
-    def __init__(self, sensor, every: int = 100, repeats: int = 15) -> None:
-        if every < 1 or repeats < 1:
-            raise ValueError(f"every ({every}) and repeats ({repeats}) must be >= 1")
-        self.sensor = sensor
-        self.every = every
-        self.repeats = repeats
-        self.samples: list[float] = []
-        self.spent = 0.0
-
-    def burst(self) -> None:
-        """Time one burst now."""
-        t0 = time.perf_counter()
-        self.samples.append(self.sensor.fft_engine.time_iteration(self.repeats, warmup=2))
-        self.spent += time.perf_counter() - t0
-
-    def __call__(self, t: int, iterations: int) -> None:
-        if t % self.every == 0:
-            self.burst()
-
-    def seconds(self) -> float:
-        """Mean over the bursts of one iteration's transforms [s]."""
-        if not self.samples:
-            raise RuntimeError("no burst was timed")
-        return float(np.mean(self.samples))
-
-    def spread(self) -> list[float]:
-        """``[fastest, slowest]`` burst [s]."""
-        return [float(min(self.samples)), float(max(self.samples))]
-
-
 def _loop_inputs(cfg: dict, defocus: float, device: str):
     from .bank import make_bank_entry
     from .system import System, make_system_dataset
@@ -175,13 +127,14 @@ def _loop_inputs(cfg: dict, defocus: float, device: str):
 def bench_loop(args) -> dict:
     """Single-loop figures (see the module docstring)."""
     from .config import sweep_axes
+    from .fft import FFTProbe
     from .simulate import run_loop
 
     cfg = _default_config()
     system, cmat = _loop_inputs(cfg, args.defocus, args.device)
     sensor = system.sensor(args.defocus)
     run_loop(system, cmat, args.seeing, args.defocus, args.gain, iterations=20, sensor=sensor)
-    probe = FFTProbe(sensor, every=max(args.iterations // 10, 1))
+    probe = FFTProbe(sensor.fft_engine, every=max(args.iterations // 10, 1))
     t0 = time.perf_counter()
     res = run_loop(
         system,
@@ -241,11 +194,12 @@ def _lockstep_seconds(system, cmat, sensor, gains, args) -> tuple[float, float]:
     """Seconds per loop iteration of one sweep task: the sweep's gains (0.1 .. 1.0 by
     default) in lockstep (:func:`curvao.simulate.run_loops`, as the sweep runs them), one
     core, this process; and one iteration's transforms timed between its iterations."""
+    from .fft import FFTProbe
     from .simulate import run_loops
 
     n_it = max(args.iterations // 5, 20)
     run_loops(system, cmat, args.seeing, args.defocus, gains, iterations=10, sensor=sensor)
-    probe = FFTProbe(sensor, every=max(n_it // 10, 1))
+    probe = FFTProbe(sensor.fft_engine, every=max(n_it // 10, 1))
     t0 = time.perf_counter()
     run_loops(
         system,

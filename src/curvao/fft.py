@@ -266,6 +266,56 @@ class FresnelFFT:
         return float(np.median(times))
 
 
+class FFTProbe:
+    """A loop's ``progress`` callback that times its sensor's transforms now and then.
+
+    After every ``every``-th iteration it times ``repeats`` iterations' transforms on the
+    engine (:meth:`FresnelFFT.time_iteration`); the seconds it spends doing so are summed
+    in :attr:`spent`, for the caller to take off the loop's time. The loop's numbers are
+    unchanged: each of its iterations writes the work arrays afresh. On a machine whose
+    speed drifts, the mean burst is the FFT time of the same minutes as the loop.
+
+    Parameters
+    ----------
+    engine : FresnelFFT
+        The loop's sensor's engine (``sensor.fft_engine``).
+    every : int
+        Loop iterations between two bursts.
+    repeats : int
+        Iterations' transforms timed per burst (after two untimed ones); a burst gives
+        their median.
+    """
+
+    def __init__(self, engine: FresnelFFT, every: int = 100, repeats: int = 15) -> None:
+        if every < 1 or repeats < 1:
+            raise ValueError(f"every ({every}) and repeats ({repeats}) must be >= 1")
+        self.engine = engine
+        self.every = every
+        self.repeats = repeats
+        self.samples: list[float] = []
+        self.spent = 0.0
+
+    def burst(self) -> None:
+        """Time one burst now."""
+        t0 = time.perf_counter()
+        self.samples.append(self.engine.time_iteration(self.repeats, warmup=2))
+        self.spent += time.perf_counter() - t0
+
+    def __call__(self, t: int, iterations: int) -> None:
+        if t % self.every == 0:
+            self.burst()
+
+    def seconds(self) -> float:
+        """Mean over the bursts of one iteration's transforms [s]."""
+        if not self.samples:
+            raise RuntimeError("no burst was timed")
+        return float(np.mean(self.samples))
+
+    def spread(self) -> list[float]:
+        """``[fastest, slowest]`` burst [s]."""
+        return [float(min(self.samples)), float(max(self.samples))]
+
+
 def plan_grids(sizes, repeats: int = 20) -> list[dict]:
     """Plan (or load the kept plans of) every grid size and time its transforms.
 

@@ -106,10 +106,12 @@ def run_task(
     defocus: float,
     gains: np.ndarray,
     sensor: CurvatureSensor | None = None,
+    progress: Callable[[int, int], None] | None = None,
 ) -> dict[str, np.ndarray]:
     """All gains of one (seeing, defocus): arrays of shape (n_gain,) per variable of
     :data:`RESULT_VARIABLES`, and ``iterations_run`` (iterations each loop ran: all, or
-    fewer where it was stopped early; not stored)."""
+    fewer where it was stopped early; not stored). ``sensor`` and ``progress`` as
+    :func:`curvao.simulate.run_loops`."""
     ratio = float(system.cfg["sweep"]["divergence_ratio"])
     abort = system.cfg["sweep"].get("abort_ratio")
     results = run_loops(
@@ -120,6 +122,7 @@ def run_task(
         gains,
         sensor=sensor,
         abort_ratio=None if abort is None else float(abort),
+        progress=progress,
     )
     rows = [loop_summary(res, ratio) for res in results]
     out = {k: np.array([r[k] for r in rows]) for k in RESULT_VARIABLES}
@@ -169,23 +172,29 @@ def worker_task(
     results : dict
         As :func:`run_task`.
     seconds : float
-        Wall time of the task on its worker [s].
+        Wall time of the task on its worker [s], less the FFT timing below.
     fft_seconds : float
         What the task's transforms alone take [s]: one iteration's, timed on this worker
-        just before the task (:meth:`curvao.fft.FresnelFFT.time_iteration`, 10 repeats),
-        times the loop iterations the task ran. ``seconds / fft_seconds`` is the task's
-        overhead over its FFT floor, measured at the same time on the same core, so it
-        holds where the machine's speed drifts.
+        in about eleven bursts of 5 through the task (:class:`curvao.fft.FFTProbe`, ~0.3 % of
+        its time), times the loop iterations the task ran. ``seconds / fft_seconds`` is
+        the task's overhead over its FFT floor, both measured in the same minutes on the
+        same core, so it holds where the machine's speed drifts.
     """
+    from .fft import FFTProbe
+
     t0 = time.perf_counter()
     system, bank = _worker_inputs(system_path, bank_path, cfg)
     seeing, defocus, gains = sweep_axes(cfg)
     cmat = np.asarray(select_defocus(bank, float(defocus[j]))["command_matrix"].values)
     sensor = system.sensor(float(defocus[j]))
-    fft_one = sensor.fft_engine.time_iteration(repeats=10)
-    out = run_task(system, cmat, float(seeing[i]), float(defocus[j]), gains, sensor=sensor)
-    fft_seconds = fft_one * float(out["iterations_run"].sum())
-    return i, j, out, time.perf_counter() - t0, fft_seconds
+    n_it = int(cfg["loop"]["iterations"])
+    probe = FFTProbe(sensor.fft_engine, every=max(n_it // 10, 1), repeats=5)
+    probe.burst()
+    out = run_task(
+        system, cmat, float(seeing[i]), float(defocus[j]), gains, sensor=sensor, progress=probe
+    )
+    fft_seconds = probe.seconds() * float(out["iterations_run"].sum())
+    return i, j, out, time.perf_counter() - t0 - probe.spent, fft_seconds
 
 
 # ---------------------------------------------------------------------------
