@@ -43,6 +43,7 @@ import xarray as xr
 from .bank import select_defocus
 from .cluster import make_client
 from .config import config_hash, stage_hash, sweep_axes
+from .fft import FFTProbe
 from .simulate import run_loops
 from .system import System
 from .wfs import CurvatureSensor
@@ -180,8 +181,6 @@ def worker_task(
         the task's overhead over its FFT floor, both measured in the same minutes on the
         same core, so it holds where the machine's speed drifts.
     """
-    from .fft import FFTProbe
-
     t0 = time.perf_counter()
     system, bank = _worker_inputs(system_path, bank_path, cfg)
     seeing, defocus, gains = sweep_axes(cfg)
