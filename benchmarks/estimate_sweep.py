@@ -9,9 +9,10 @@ For every defocus of the sweep it times one sweep task shortened to ``--iteratio
 (all gains in lockstep, one core, 0.8" seeing, photon noise as configured, diverged loops
 stopped as configured) on the automatic Fresnel grid, then multiplies by the number of
 tasks and iterations the sweep runs at that defocus and divides by the number of
-workers. Beside each timing it times one iteration's transforms on the same grid (before
-and after the loops, averaged), so every line also gives the loops' overhead over their
-FFTs and the total gives the FFT floor of the sweep, both from the same minutes. A
+workers. One iteration's transforms are timed in bursts between the loops' iterations
+(:class:`curvao.fft.FFTProbe`, as in ``curvao.bench``), so every line also gives the
+loops' overhead over their FFTs and the total gives the FFT floor of the sweep, both from
+the same minutes. A
 measured run is better: ``benchmarks/sweep_timing.yaml``.
 """
 
@@ -30,6 +31,7 @@ from pathlib import Path
 
 from curvao.bank import make_bank_entry
 from curvao.config import load_config, sweep_axes
+from curvao.fft import FFTProbe
 from curvao.simulate import run_loops
 from curvao.system import System, make_system_dataset
 
@@ -56,11 +58,11 @@ def main() -> int:
         abort = cfg["sweep"].get("abort_ratio")
         kw = dict(sensor=sensor, abort_ratio=None if abort is None else float(abort))
         run_loops(system, cmat, 0.8, d, gains, iterations=20, **kw)
-        fft_before = sensor.fft_engine.time_iteration(20)
+        probe = FFTProbe(sensor.fft_engine, every=max(args.iterations // 10, 1))
         t0 = time.perf_counter()
-        run_loops(system, cmat, 0.8, d, gains, iterations=args.iterations, **kw)
-        per_it = (time.perf_counter() - t0) / args.iterations / gains.size
-        fft_s = 0.5 * (fft_before + sensor.fft_engine.time_iteration(20))
+        run_loops(system, cmat, 0.8, d, gains, iterations=args.iterations, progress=probe, **kw)
+        per_it = (time.perf_counter() - t0 - probe.spent) / args.iterations / gains.size
+        fft_s = probe.seconds()
         loop_its = n_it * seeing.size * gains.size
         core_s = per_it * loop_its
         total += core_s
