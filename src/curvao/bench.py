@@ -19,6 +19,12 @@ Prints one JSON object. Everything is measured in this run, on this machine:
     The same per loop iteration of one sweep task (10 gains in lockstep sharing the
     turbulence and one mirror product, :func:`curvao.simulate.run_loops`), one core,
     against its own bursts (``lockstep_fft_seconds_per_iter``).
+``stage_seconds_per_iter``, ``lockstep_stage_seconds_per_loop_iter``
+    Where those iterations' time went, stage by stage in the loop itself
+    (:class:`curvao.stages.StageClock`; the stage names are in :mod:`curvao.stages`),
+    the bursts left out. ``fft_forward`` + ``fft_inverse`` are the transforms as the
+    loop meets them, with the caches the other stages leave; their sum over
+    ``fft_seconds_per_iter`` is ``fft_in_loop_ratio``.
 ``baseline_iter_per_s``, ``baseline_ratio``
     The same loop written the straightforward way (:func:`baseline_loop`) on the same
     inputs, and ``iter_per_s`` over it. ``baseline_max_strehl_difference`` checks that
@@ -53,6 +59,8 @@ import time
 from pathlib import Path
 
 import numpy as np
+
+from .stages import FFT_STAGES, StageClock
 
 REPO_CONFIG = Path(__file__).resolve().parents[2] / "config" / "config.yaml"
 
@@ -135,6 +143,7 @@ def bench_loop(args) -> dict:
     sensor = system.sensor(args.defocus)
     run_loop(system, cmat, args.seeing, args.defocus, args.gain, iterations=20, sensor=sensor)
     probe = FFTProbe(sensor.fft_engine, every=max(args.iterations // 10, 1))
+    clock = StageClock()
     t0 = time.perf_counter()
     res = run_loop(
         system,
@@ -146,12 +155,16 @@ def bench_loop(args) -> dict:
         sensor=sensor,
         keep_voltages=False,
         progress=probe,
+        clock=clock,
     )
     per_iter = (time.perf_counter() - t0 - probe.spent) / args.iterations
     fft_s = probe.seconds()
+    stages = _stages_without_probe(clock, probe, args.iterations)
     lockstep = None
     if args.device == "cpu":
-        lockstep, lock_fft = _lockstep_seconds(system, cmat, sensor, sweep_axes(cfg)[2], args)
+        lockstep, lock_fft, lock_stages = _lockstep_seconds(
+            system, cmat, sensor, sweep_axes(cfg)[2], args
+        )
     out = {
         "device": args.device,
         "pupil_pixels": int(cfg["telescope"]["pupil_pixels"]),
@@ -166,6 +179,8 @@ def bench_loop(args) -> dict:
         "fft_seconds_per_iter": fft_s,
         "fft_seconds_per_iter_range": probe.spread(),
         "overhead_ratio": per_iter / fft_s,
+        "stage_seconds_per_iter": stages,
+        "fft_in_loop_ratio": sum(stages.get(k, 0.0) for k in FFT_STAGES) / fft_s,
         "strehl": res.strehl,
     }
     if lockstep is not None:
@@ -173,6 +188,7 @@ def bench_loop(args) -> dict:
             lockstep_loop_iter_per_s=1.0 / lockstep,
             lockstep_fft_seconds_per_iter=lock_fft,
             lockstep_overhead_ratio=lockstep / lock_fft,
+            lockstep_stage_seconds_per_loop_iter=lock_stages,
         )
     if args.device == "cpu" and args.baseline_iterations > 0:
         n_base = args.baseline_iterations
@@ -190,16 +206,25 @@ def bench_loop(args) -> dict:
     return out
 
 
-def _lockstep_seconds(system, cmat, sensor, gains, args) -> tuple[float, float]:
+def _stages_without_probe(clock, probe, iterations: int) -> dict[str, float]:
+    """The clock's seconds per iteration, the probe's bursts (booked to ``other``,
+    as the ``progress`` callback) taken out."""
+    clock.seconds["other"] = max(clock.seconds.get("other", 0.0) - probe.spent, 0.0)
+    return clock.per_iteration(iterations)
+
+
+def _lockstep_seconds(system, cmat, sensor, gains, args) -> tuple[float, float, dict]:
     """Seconds per loop iteration of one sweep task: the sweep's gains (0.1 .. 1.0 by
     default) in lockstep (:func:`curvao.simulate.run_loops`, as the sweep runs them), one
-    core, this process; and one iteration's transforms timed between its iterations."""
+    core, this process; one iteration's transforms timed between its iterations; and
+    the stages' seconds per loop iteration."""
     from .fft import FFTProbe
     from .simulate import run_loops
 
     n_it = max(args.iterations // 5, 20)
     run_loops(system, cmat, args.seeing, args.defocus, gains, iterations=10, sensor=sensor)
     probe = FFTProbe(sensor.fft_engine, every=max(n_it // 10, 1))
+    clock = StageClock()
     t0 = time.perf_counter()
     run_loops(
         system,
@@ -210,9 +235,11 @@ def _lockstep_seconds(system, cmat, sensor, gains, args) -> tuple[float, float]:
         iterations=n_it,
         sensor=sensor,
         progress=probe,
+        clock=clock,
     )
     elapsed = time.perf_counter() - t0 - probe.spent
-    return elapsed / (n_it * gains.size), probe.seconds()
+    stages = _stages_without_probe(clock, probe, n_it * gains.size)
+    return elapsed / (n_it * gains.size), probe.seconds(), stages
 
 
 def _sweep_config(iterations: int) -> dict:

@@ -23,6 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import kernels
+from .stages import NO_CLOCK, StageClock
 from .wfs import CurvatureSensor, noisy_signal, normalised_difference
 
 
@@ -166,6 +167,7 @@ def run_closed_loop(
     | None = None,
     abort_ratio: float | None = None,
     abort_after: int = 10,
+    clock: StageClock | None = None,
 ) -> LoopResult:
     """Run one closed loop with an integrator.
 
@@ -211,6 +213,9 @@ def run_closed_loop(
         remaining iterations are given the mean instantaneous Strehl of those
         last ``abort_after`` iterations (~0) and NaN rms values; ``aborted_at``
         records the iteration. ``None`` (default) always runs to the end.
+    clock : StageClock, optional
+        Books the loop's wall time stage by stage (:mod:`curvao.stages`); the
+        numbers are the same with and without it.
 
     Returns
     -------
@@ -234,6 +239,7 @@ def run_closed_loop(
         controller=controller,
         abort_ratio=abort_ratio,
         abort_after=abort_after,
+        clock=clock,
     )[0]
 
 
@@ -256,6 +262,7 @@ def run_closed_loops(
     | None = None,
     abort_ratio: float | None = None,
     abort_after: int = 10,
+    clock: StageClock | None = None,
 ) -> list[LoopResult]:
     """Closed loops at several gains that see the same turbulence, run in lockstep.
 
@@ -306,14 +313,18 @@ def run_closed_loops(
     aborted_at: list[int | None] = [None] * n_loop
     runaway = np.zeros(n_loop, dtype=int)
     active = list(range(n_loop))
+    clock = NO_CLOCK if clock is None else clock
+    clock.start()
     for t in range(iterations):
         if controller is not None:
             switch = controller(t, mirror_var[0, :t])
             if switch is not None:
                 sensor, cm = switch[0], np.asarray(switch[1], dtype=np.float64)
+        clock.lap("other")
         if compiled:
             phi_turb = np.asarray(turbulence(t), dtype=np.float32)
             turb_sd = np.sqrt(kernels.mean_variance(phi_turb)[1])
+            clock.lap("turbulence")
             # every loop's row, also of the loops that left: BLAS rounds a row
             # differently for other row counts, and a loop that stops early must not
             # change the numbers of the others
@@ -321,7 +332,9 @@ def run_closed_loops(
         else:
             phi_turb = xp.asarray(turbulence(t))
             turb_sd = np.sqrt(variance(phi_turb))
+            clock.lap("turbulence")
             mirrors = xp.asarray(volts[active].astype(np.float32)) @ ppv
+        clock.lap("mirror")
         for row, k in enumerate(active):
             if compiled:
                 m_var, r_mean, r_var = kernels.residual_moments(phi_turb, mirrors[k], residual)
@@ -331,15 +344,19 @@ def run_closed_loops(
                 top = abs(r_mean) + np.sqrt(r_var * n_pix)
                 if top > kernels.SINCOS_LIMIT:
                     top = kernels.max_abs(residual)
+                clock.lap("residual")
                 strehl[k, t] = strehl_on_axis(residual, wavelength_ratio, top)
-                sensor.measure(residual, planes, phase_max=top)
+                clock.lap("strehl")
+                sensor.measure(residual, planes, phase_max=top, clock=clock)
             else:
                 residual = phi_turb + mirrors[row]
                 mirror_var[k, t] = variance(mirrors[row])
                 res_rms[k, t] = np.sqrt(variance(residual))
+                clock.lap("residual")
                 strehl[k, t] = strehl_on_axis(residual, wavelength_ratio)
+                clock.lap("strehl")
                 if noise is not None:
-                    planes = sensor.intensities(residual)
+                    planes = sensor.intensities(residual, clock=clock)
             if history is not None:
                 history[k, t] = volts[k]
             turb_rms[k, t] = turb_sd
@@ -349,6 +366,7 @@ def run_closed_loops(
                 s = noisy_signal(
                     planes, sensor.n_pupil, noise.star_photons, noise.sky_photons, rngs[k]
                 )
+            clock.lap("signal")
             update = -gains[k] * (cm @ s)
             if delay_frames:
                 pending[k].append(update)
@@ -363,6 +381,7 @@ def run_closed_loops(
                         series[k, t + 1 :] = np.nan
                     if history is not None:
                         history[k, t + 1 :] = np.nan
+            clock.lap("control")
         active = [k for k in active if aborted_at[k] is None]
         if progress is not None:
             progress(t + 1, iterations)
@@ -370,6 +389,7 @@ def run_closed_loops(
             break
     if progress is not None and t + 1 < iterations:
         progress(iterations, iterations)
+    clock.lap("other")
     return [
         LoopResult(
             strehl=float(np.mean(strehl[k, discard:])),  # aborted tail: filled above

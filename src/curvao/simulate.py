@@ -8,6 +8,7 @@ import numpy as np
 
 from . import dm, kernels, turbulence
 from .loop import LoopResult, PhotonNoise, run_closed_loop, run_closed_loops
+from .stages import StageClock
 from .system import System
 from .units import seeing_to_r0
 from .wfs import CurvatureSensor, photon_budget
@@ -120,6 +121,7 @@ def run_loop(
     keep_voltages: bool = True,
     progress: Callable[[int, int], None] | None = None,
     abort_ratio: float | None = None,
+    clock: StageClock | None = None,
 ) -> LoopResult:
     """One closed loop of the configured system.
 
@@ -144,6 +146,8 @@ def run_loop(
         ``progress(t, iterations)``.
     abort_ratio : float, optional
         Early stop of diverged loops (see :func:`curvao.loop.run_closed_loop`).
+    clock : StageClock, optional
+        Books the loop's time stage by stage (:mod:`curvao.stages`).
     """
     n_it, discard, seed, limit = _loop_settings(system, iterations, seed)
     sensor = system.sensor(defocus_m) if sensor is None else sensor
@@ -163,6 +167,7 @@ def run_loop(
         keep_voltages=keep_voltages,
         progress=progress,
         abort_ratio=abort_ratio,
+        clock=clock,
     )
 
 
@@ -177,13 +182,15 @@ def run_loops(
     sensor: CurvatureSensor | None = None,
     abort_ratio: float | None = None,
     progress: Callable[[int, int], None] | None = None,
+    clock: StageClock | None = None,
 ) -> list[LoopResult]:
     """Closed loops at several gains of one (seeing, defocus), in lockstep.
 
     Each loop has the noise seed :func:`run_loop` would give it and sees the same
     turbulence; see :func:`curvao.loop.run_closed_loops` for what is shared.
     Voltage histories are not kept. ``progress(t, iterations)`` is called after each
-    iteration of the batch.
+    iteration of the batch; ``clock`` books the batch's time stage by stage
+    (:mod:`curvao.stages`).
     """
     n_it, discard, seed, limit = _loop_settings(system, iterations, seed)
     sensor = system.sensor(defocus_m) if sensor is None else sensor
@@ -204,4 +211,5 @@ def run_loops(
         keep_voltages=False,
         progress=progress,
         abort_ratio=abort_ratio,
+        clock=clock,
     )

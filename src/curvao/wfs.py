@@ -44,6 +44,7 @@ from . import kernels
 from .backend import to_host
 from .fft import FresnelFFT
 from .pupil import embed, make_subaperture_map
+from .stages import NO_CLOCK, StageClock
 
 FAST_SIZES = tuple(
     sorted(
@@ -332,7 +333,7 @@ class CurvatureSensor:
         """Number of pupil pixels (total intensity of an unaberrated field)."""
         return int(self.pupil_index.size)
 
-    def intensities(self, phase: np.ndarray) -> np.ndarray:
+    def intensities(self, phase: np.ndarray, clock: StageClock | None = None) -> np.ndarray:
         """Intensity collected by every sub-aperture in both planes.
 
         Parameters
@@ -345,6 +346,8 @@ class CurvatureSensor:
         ndarray of float64, shape (..., 2, n_sub)
             Plane ``+z`` first. Units: pupil-pixel intensities, so the whole
             field carries ``n_pupil`` (energy is conserved by the propagation).
+
+        ``clock`` (:class:`curvao.stages.StageClock`) books the stages of each field.
         """
         xp = self.xp
         phase = xp.asarray(phase, dtype=np.float32)
@@ -354,10 +357,16 @@ class CurvatureSensor:
         # One field at a time: batched FFTs of several fields were measured 40 % slower
         # per field (a 400^2 batch of 10 falls out of cache; one field's work arrays fit).
         for k in range(flat.shape[0]):
-            self.measure(flat[k], out[k])
+            self.measure(flat[k], out[k], clock=clock)
         return to_host(out).reshape(*batch, 2, self.n_sub)
 
-    def measure(self, phase: np.ndarray, out: np.ndarray, phase_max: float | None = None) -> None:
+    def measure(
+        self,
+        phase: np.ndarray,
+        out: np.ndarray,
+        phase_max: float | None = None,
+        clock: StageClock | None = None,
+    ) -> None:
         """Both planes of one field into ``out``, allocating nothing (the loop's step).
 
         Parameters
@@ -370,9 +379,13 @@ class CurvatureSensor:
             ``max |phase|`` or an upper bound of it, when the caller knows one (the
             compiled sine/cosine needs it below :data:`curvao.kernels.SINCOS_LIMIT`);
             computed otherwise.
+        clock : StageClock, optional
+            Books the time of each stage (``field``, ``fft_forward``, ``split``,
+            ``fft_inverse``, ``collect``; see :mod:`curvao.stages`).
         """
+        clock = NO_CLOCK if clock is None else clock
         if self.compiled:
-            self._one_compiled(phase, out, phase_max)
+            self._one_compiled(phase, out, phase_max, clock)
             return
         o, b = self.box_offset, self.box_size
         xp, fft = self.xp, self._fft
@@ -382,16 +395,23 @@ class CurvatureSensor:
         xp.cos(phase, out=re_im[:, 0])
         xp.sin(phase, out=re_im[:, 1])
         fft.field.reshape(-1)[self._pupil_index] = pupil_values
+        clock.lap("field")
         spec = fft.forward()
+        clock.lap("fft_forward")
         xp.multiply(spec, self._h_minus, out=fft.planes[1])
         xp.multiply(spec, self._h_plus, out=fft.planes[0])
+        clock.lap("split")
         planes = fft.inverse()
+        clock.lap("fft_inverse")
         box = planes[:, o : o + b, o : o + b]
         inten = (box.real**2 + box.imag**2).reshape(2, -1)
         out[0] = self._collector @ inten[0]
         out[1] = self._collector @ inten[1]
+        clock.lap("collect")
 
-    def _one_compiled(self, ph: np.ndarray, out: np.ndarray, phase_max: float | None) -> None:
+    def _one_compiled(
+        self, ph: np.ndarray, out: np.ndarray, phase_max: float | None, clock=NO_CLOCK
+    ) -> None:
         """:meth:`measure` with the fused kernels of :mod:`curvao.kernels` (CPU)."""
         fft = self._fft
         field = fft.field.view(np.float32)
@@ -403,14 +423,19 @@ class CurvatureSensor:
             np.sin(ph, out=self._sin)
             np.cos(ph, out=self._cos)
             kernels.pupil_field(self._sin, self._cos, *self._pupil_runs, field)
+        clock.lap("field")
         fft.forward()  # the spectrum is in planes[0]
+        clock.lap("fft_forward")
         planes = fft.planes.view(np.float32)
         if self._h_folded is not None:
             kernels.split_planes_folded(self._h_folded.view(np.float32), planes)
         else:
             kernels.split_planes(self._h_plus.view(np.float32), planes)
+        clock.lap("split")
         planes = fft.inverse()
+        clock.lap("fft_inverse")
         kernels.collect_runs(planes.view(np.float32), *self._collect_runs, out)
+        clock.lap("collect")
 
     def signal(self, phase: np.ndarray) -> np.ndarray:
         """Noise-free curvature signal ``(I+ - I-) / (I+ + I-)`` per sub-aperture.
