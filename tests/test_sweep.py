@@ -10,12 +10,14 @@ import pytest
 import xarray as xr
 
 from curvao.config import load_config, sweep_axes
+from curvao.stages import STAGES
 from curvao.sweep import (
     finalize,
     loop_summary,
     open_or_create_work_store,
     run_sweep,
     scheduler_address,
+    stage_shares,
 )
 from paper_system import write_system_and_bank
 
@@ -83,8 +85,13 @@ def test_interrupted_sweep_resumes_to_the_uninterrupted_result(stores, tmp_path)
     assert done.all()
     assert f"{n_seeing * n_defocus - 2} to run" in lines[0]
     # each task's time against its transforms timed beside it, and the run's total
-    assert all("x its FFTs alone" in line for line in lines[1:-1])
-    assert f"sweep: {n_seeing * n_defocus - 2} tasks ran" in lines[-1]
+    assert all("x its FFTs alone" in line for line in lines[1:-2])
+    assert f"sweep: {n_seeing * n_defocus - 2} tasks ran" in lines[-2]
+    # and where the loops' time went, stage by stage, the shares adding up to 100 %
+    assert lines[-1].startswith("sweep: the loops' time by stage: ")
+    parts = [part.split() for part in lines[-1].split(": ", 2)[2].split(", ")]
+    assert sorted(name for name, _, _ in parts) == sorted(STAGES)
+    assert sum(float(share) for _, share, _ in parts) == pytest.approx(100, abs=0.1)
     result = finalize(work, tmp_path / "final.zarr", cfg).load()
     for name in ("strehl", "residual_rms", "turbulence_rms", "dm_phase_variance", "diverged"):
         np.testing.assert_array_equal(result[name].values, ref[name].values, err_msg=name)
@@ -145,3 +152,8 @@ def test_part_runs_cover_their_seeing_rows_only(stores, tmp_path, monkeypatch):
     assert open_or_create_work_store(work, cfg, [0]).sum() == 0
     with pytest.raises(ValueError, match="ascending"):
         run_full(cfg, root, tmp_path / "x.zarr", seeing_indices=[len(seeing)])
+
+
+def test_stage_shares_rank_the_stages():
+    assert stage_shares({"mirror": 1.0, "fft_inverse": 3.0}) == "fft_inverse 75.0 %, mirror 25.0 %"
+    assert stage_shares({}) == "nothing booked"

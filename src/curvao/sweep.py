@@ -45,6 +45,7 @@ from .cluster import make_client
 from .config import config_hash, stage_hash, sweep_axes
 from .fft import FFTProbe
 from .simulate import run_loops
+from .stages import StageClock
 from .system import System
 from .wfs import CurvatureSensor
 
@@ -108,11 +109,12 @@ def run_task(
     gains: np.ndarray,
     sensor: CurvatureSensor | None = None,
     progress: Callable[[int, int], None] | None = None,
+    clock: StageClock | None = None,
 ) -> dict[str, np.ndarray]:
     """All gains of one (seeing, defocus): arrays of shape (n_gain,) per variable of
     :data:`RESULT_VARIABLES`, and ``iterations_run`` (iterations each loop ran: all, or
-    fewer where it was stopped early; not stored). ``sensor`` and ``progress`` as
-    :func:`curvao.simulate.run_loops`."""
+    fewer where it was stopped early; not stored). ``sensor``, ``progress`` and
+    ``clock`` as :func:`curvao.simulate.run_loops`."""
     ratio = float(system.cfg["sweep"]["divergence_ratio"])
     abort = system.cfg["sweep"].get("abort_ratio")
     results = run_loops(
@@ -124,6 +126,7 @@ def run_task(
         sensor=sensor,
         abort_ratio=None if abort is None else float(abort),
         progress=progress,
+        clock=clock,
     )
     rows = [loop_summary(res, ratio) for res in results]
     out = {k: np.array([r[k] for r in rows]) for k in RESULT_VARIABLES}
@@ -164,7 +167,7 @@ def _worker_inputs(system_path: str, bank_path: str, cfg: dict) -> tuple[System,
 
 def worker_task(
     system_path: str, bank_path: str, cfg: dict, i: int, j: int
-) -> tuple[int, int, dict[str, np.ndarray], float, float]:
+) -> tuple[int, int, dict[str, np.ndarray], float, float, dict[str, float]]:
     """Dask task: run task (i, j) from the stores.
 
     Returns
@@ -180,6 +183,8 @@ def worker_task(
         its time), times the loop iterations the task ran. ``seconds / fft_seconds`` is
         the task's overhead over its FFT floor, both measured in the same minutes on the
         same core, so it holds where the machine's speed drifts.
+    stages : dict of str to float
+        The loops' seconds [s] by stage (:mod:`curvao.stages`), the FFT timing left out.
     """
     t0 = time.perf_counter()
     system, bank = _worker_inputs(system_path, bank_path, cfg)
@@ -189,11 +194,32 @@ def worker_task(
     n_it = int(cfg["loop"]["iterations"])
     probe = FFTProbe(sensor.fft_engine, every=max(n_it // 10, 1), repeats=5)
     probe.burst()
+    burst = probe.spent  # before the loops, so not on the clock
+    clock = StageClock()
     out = run_task(
-        system, cmat, float(seeing[i]), float(defocus[j]), gains, sensor=sensor, progress=probe
+        system,
+        cmat,
+        float(seeing[i]),
+        float(defocus[j]),
+        gains,
+        sensor=sensor,
+        progress=probe,
+        clock=clock,
     )
     fft_seconds = probe.seconds() * float(out["iterations_run"].sum())
-    return i, j, out, time.perf_counter() - t0 - probe.spent, fft_seconds
+    stages = dict(clock.seconds)
+    stages["other"] = max(stages.get("other", 0.0) - (probe.spent - burst), 0.0)
+    return i, j, out, time.perf_counter() - t0 - probe.spent, fft_seconds, stages
+
+
+def stage_shares(seconds: dict[str, float]) -> str:
+    """``"fft_inverse 45.1 %, fft_forward 21.0 %, ..."``: each stage's share of the
+    seconds booked (:mod:`curvao.stages`), largest first."""
+    total = sum(seconds.values())
+    if total <= 0:
+        return "nothing booked"
+    ranked = sorted(seconds.items(), key=lambda kv: -kv[1])
+    return ", ".join(f"{name} {100 * sec / total:.1f} %" for name, sec in ranked)
 
 
 # ---------------------------------------------------------------------------
@@ -480,12 +506,13 @@ def run_sweep(
         t0 = time.perf_counter()
         finished = 0
         task_s = fft_s = 0.0
+        stage_s: dict[str, float] = {}
         failed: list[str] = []
         for fut in as_completed(futures):
             try:
                 # a result lost with its worker after completion ("lost") is recomputed by
                 # the scheduler; result() waits for that
-                i, j, result, seconds, fft_seconds = fut.result()
+                i, j, result, seconds, fft_seconds, stages = fut.result()
             except Exception as err:  # the task's own error, KilledWorker, CancelledError
                 why = f"{type(err).__name__}: {err}"
                 failed.append(f"{fut.key}: {why}")
@@ -497,6 +524,8 @@ def run_sweep(
             finished += 1
             task_s += seconds
             fft_s += fft_seconds
+            for name, sec in stages.items():
+                stage_s[name] = stage_s.get(name, 0.0) + sec
             elapsed = time.perf_counter() - t0
             left = len(todo) - finished - len(failed)
             eta = elapsed / finished * left
@@ -511,6 +540,7 @@ def run_sweep(
                 f"their FFTs alone, timed beside each task, {fft_s:.0f} core-s "
                 f"({task_s / fft_s:.2f}x)"
             )
+            report(f"sweep: the loops' time by stage: {stage_shares(stage_s)}")
     finally:
         client.close()
         if cluster is not None:
