@@ -32,6 +32,9 @@ def test_laps_book_the_time_since_the_previous_lap(monkeypatch):
     assert per["mirror"] == 3.5
     with pytest.raises(ValueError, match="iterations"):
         clock.per_iteration(0)
+    clock.take_off("custom", 1.5)
+    clock.take_off("fft_forward", 5.0)  # never below zero
+    assert clock.seconds["custom"] == 2.5 and clock.seconds["fft_forward"] == 0.0
 
 
 def test_stage_clock_books_every_stage_and_leaves_the_numbers_unchanged():

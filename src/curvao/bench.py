@@ -159,7 +159,8 @@ def bench_loop(args) -> dict:
     )
     per_iter = (time.perf_counter() - t0 - probe.spent) / args.iterations
     fft_s = probe.seconds()
-    stages = _stages_without_probe(clock, probe, args.iterations)
+    clock.take_off("other", probe.spent)
+    stages = clock.per_iteration(args.iterations)
     lockstep = None
     if args.device == "cpu":
         lockstep, lock_fft, lock_stages = _lockstep_seconds(
@@ -206,13 +207,6 @@ def bench_loop(args) -> dict:
     return out
 
 
-def _stages_without_probe(clock, probe, iterations: int) -> dict[str, float]:
-    """The clock's seconds per iteration, the probe's bursts (booked to ``other``,
-    as the ``progress`` callback) taken out."""
-    clock.seconds["other"] = max(clock.seconds.get("other", 0.0) - probe.spent, 0.0)
-    return clock.per_iteration(iterations)
-
-
 def _lockstep_seconds(system, cmat, sensor, gains, args) -> tuple[float, float, dict]:
     """Seconds per loop iteration of one sweep task: the sweep's gains (0.1 .. 1.0 by
     default) in lockstep (:func:`curvao.simulate.run_loops`, as the sweep runs them), one
@@ -238,7 +232,8 @@ def _lockstep_seconds(system, cmat, sensor, gains, args) -> tuple[float, float, 
         clock=clock,
     )
     elapsed = time.perf_counter() - t0 - probe.spent
-    stages = _stages_without_probe(clock, probe, n_it * gains.size)
+    clock.take_off("other", probe.spent)
+    stages = clock.per_iteration(n_it * gains.size)
     return elapsed / (n_it * gains.size), probe.seconds(), stages
 
 

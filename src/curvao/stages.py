@@ -78,6 +78,12 @@ class StageClock:
         self.seconds[name] = self.seconds.get(name, 0.0) + (now - self._last)
         self._last = now
 
+    def take_off(self, name: str, seconds: float) -> None:
+        """Take ``seconds`` [s] off stage ``name`` (not below zero): time booked there that
+        was not the loop's, such as an FFT probe's bursts run as the ``progress``
+        callback, which land in ``other``."""
+        self.seconds[name] = max(self.seconds.get(name, 0.0) - seconds, 0.0)
+
     def total(self) -> float:
         """Seconds [s] booked to all stages."""
         return sum(self.seconds.values())

@@ -207,9 +207,8 @@ def worker_task(
         clock=clock,
     )
     fft_seconds = probe.seconds() * float(out["iterations_run"].sum())
-    stages = dict(clock.seconds)
-    stages["other"] = max(stages.get("other", 0.0) - (probe.spent - burst), 0.0)
-    return i, j, out, time.perf_counter() - t0 - probe.spent, fft_seconds, stages
+    clock.take_off("other", probe.spent - burst)
+    return i, j, out, time.perf_counter() - t0 - probe.spent, fft_seconds, dict(clock.seconds)
 
 
 def stage_shares(seconds: dict[str, float]) -> str:
