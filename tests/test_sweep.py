@@ -91,7 +91,9 @@ def test_interrupted_sweep_resumes_to_the_uninterrupted_result(stores, tmp_path)
     assert lines[-1].startswith("sweep: the loops' time by stage: ")
     parts = [part.split() for part in lines[-1].split(": ", 2)[2].split(", ")]
     assert sorted(name for name, _, _ in parts) == sorted(STAGES)
-    assert sum(float(share) for _, share, _ in parts) == pytest.approx(100, abs=0.1)
+    # each share is rounded to 0.1 %, so their sum lies within 0.05 % per stage of 100 %
+    total = sum(float(share) for _, share, _ in parts)
+    assert total == pytest.approx(100, abs=0.05 * len(parts) + 1e-9)
     result = finalize(work, tmp_path / "final.zarr", cfg).load()
     for name in ("strehl", "residual_rms", "turbulence_rms", "dm_phase_variance", "diverged"):
         np.testing.assert_array_equal(result[name].values, ref[name].values, err_msg=name)
