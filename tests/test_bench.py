@@ -26,8 +26,26 @@ def test_bench_loop_keys_and_baseline_agreement(tmp_path, capsys):
     lo, hi = printed["fft_seconds_per_iter_range"]
     assert 0 < lo <= printed["fft_seconds_per_iter"] <= hi
     assert printed["lockstep_fft_seconds_per_iter"] > 0
+    # the floor counts only the transforms as the loop meets them and the mirror product
+    floor = (
+        printed["fft_in_loop_ratio"]
+        + printed["mirror_seconds_alone"] / printed["fft_seconds_per_iter"]
+    )
+    assert printed["overhead_floor_ratio"] == pytest.approx(floor)
+    assert 0 < printed["mirror_seconds_alone"] < 1.0
     # noise-free, the plain NumPy loop and curvao's give the same Strehl series
     assert printed["baseline_max_strehl_difference"] < 1e-5
+
+
+def test_mirror_seconds_alone_times_the_loops_product():
+    """The timed product is the loop's own (one row of ``mirror_phases``), and a matrix
+    twenty times as long takes longer."""
+    rng = np.random.default_rng(1)
+    small = rng.standard_normal((80, 20_000)).astype(np.float32)
+    large = rng.standard_normal((80, 400_000)).astype(np.float32)
+    t_small = bench.mirror_seconds_alone(small, repeats=30)
+    t_large = bench.mirror_seconds_alone(large, repeats=30)
+    assert 0 < t_small < t_large
 
 
 def test_fft_probe_leaves_the_loops_numbers_unchanged():

@@ -25,6 +25,13 @@ Prints one JSON object. Everything is measured in this run, on this machine:
     the bursts left out. ``fft_forward`` + ``fft_inverse`` are the transforms as the
     loop meets them, with the caches the other stages leave; their sum over
     ``fft_seconds_per_iter`` is ``fft_in_loop_ratio``.
+``mirror_seconds_alone``, ``overhead_floor_ratio``
+    One mirror product of the single loop (the 80-row influence matrix times one voltage
+    vector, :func:`curvao.loop.mirror_phases`), timed alone right after the loop with
+    the matrix warm in the cache (median of 200); and ``fft_in_loop_ratio`` +
+    ``mirror_seconds_alone`` / ``fft_seconds_per_iter``, the ``overhead_ratio`` the
+    loop would have if every other stage (field, split, sums, noise, integrator,
+    turbulence, Strehl) took no time at all: a lower bound for this mirror model.
 ``baseline_iter_per_s``, ``baseline_ratio``
     The same loop written the straightforward way (:func:`baseline_loop`) on the same
     inputs, and ``iter_per_s`` over it. ``baseline_max_strehl_difference`` checks that
@@ -161,6 +168,7 @@ def bench_loop(args) -> dict:
     fft_s = probe.seconds()
     clock.take_off("other", probe.spent)
     stages = clock.per_iteration(args.iterations)
+    mirror_s = mirror_seconds_alone(system.phase_per_volt()) if args.device == "cpu" else None
     lockstep = None
     if args.device == "cpu":
         lockstep, lock_fft, lock_stages = _lockstep_seconds(
@@ -184,6 +192,11 @@ def bench_loop(args) -> dict:
         "fft_in_loop_ratio": sum(stages.get(k, 0.0) for k in FFT_STAGES) / fft_s,
         "strehl": res.strehl,
     }
+    if mirror_s is not None:
+        out.update(
+            mirror_seconds_alone=mirror_s,
+            overhead_floor_ratio=out["fft_in_loop_ratio"] + mirror_s / fft_s,
+        )
     if lockstep is not None:
         out.update(
             lockstep_loop_iter_per_s=1.0 / lockstep,
@@ -205,6 +218,35 @@ def bench_loop(args) -> dict:
             baseline_max_strehl_difference=float(np.abs(ours.strehl_series - base_strehl).max()),
         )
     return out
+
+
+def mirror_seconds_alone(phase_per_volt: np.ndarray, repeats: int = 200) -> float:
+    """Seconds of one single-loop mirror product, timed alone with the matrix warm.
+
+    Parameters
+    ----------
+    phase_per_volt : ndarray, shape (n_act, n_pupil)
+        Influence matrix [rad V^-1] (cast to float32 as the loop does).
+    repeats : int
+        Timed products; the median is returned.
+
+    Returns
+    -------
+    float
+        Median time of :func:`curvao.loop.mirror_phases` for one loop [s].
+    """
+    from .loop import mirror_phases
+
+    ppv = np.asarray(phase_per_volt, dtype=np.float32)
+    volts = np.random.default_rng(0).standard_normal((1, ppv.shape[0]))
+    out = np.empty((4, ppv.shape[1]), dtype=np.float32)
+    mirror_phases(volts, ppv, out)
+    times = np.empty(repeats)
+    for i in range(repeats):
+        t0 = time.perf_counter()
+        mirror_phases(volts, ppv, out)
+        times[i] = time.perf_counter() - t0
+    return float(np.median(times))
 
 
 def _lockstep_seconds(system, cmat, sensor, gains, args) -> tuple[float, float, dict]:
