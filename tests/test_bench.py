@@ -38,8 +38,8 @@ def test_bench_loop_keys_and_baseline_agreement(tmp_path, capsys):
 
 
 def test_mirror_seconds_alone_times_the_loops_product():
-    """The timed product is the loop's own (one row of ``mirror_phases``), and a matrix
-    twenty times as long takes longer."""
+    """The product's time grows with the influence matrix: twenty times as many pupil
+    pixels take longer."""
     rng = np.random.default_rng(1)
     small = rng.standard_normal((80, 20_000)).astype(np.float32)
     large = rng.standard_normal((80, 400_000)).astype(np.float32)

@@ -168,9 +168,9 @@ def bench_loop(args) -> dict:
     fft_s = probe.seconds()
     clock.take_off("other", probe.spent)
     stages = clock.per_iteration(args.iterations)
-    mirror_s = mirror_seconds_alone(system.phase_per_volt()) if args.device == "cpu" else None
-    lockstep = None
+    mirror_s = lockstep = None
     if args.device == "cpu":
+        mirror_s = mirror_seconds_alone(system.phase_per_volt())
         lockstep, lock_fft, lock_stages = _lockstep_seconds(
             system, cmat, sensor, sweep_axes(cfg)[2], args
         )
