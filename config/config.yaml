@@ -63,6 +63,16 @@ imaging:
   exposure_iterations: 500     # frames summed for the pre-loop long-exposure image (not given)
   oversampling: 2              # image pixels per lambda/D at Nyquist = 2 (Nyquist sampling)
 
+realizations:                  # independent realisations: each its own phase screens and noise streams,
+                               #   derived from the master seed (curvao.realizations); realisation 0 is
+                               #   the single-screen run. Results carry a `realization` dimension.
+  count: 4                     # R of the Sec. 3 sweep and its fits (l0, g0, k2): mean +- spread over R
+  sweep_window: 2              # realisations > 0 run, per seeing, only the defocus values within 2 steps
+                               #   of realisation 0's optimum (widened while their optimum is on the edge)
+  longexposure: 16             # theta50 realisations (cheap; >= count, the fits use the first `count`)
+  k3: 8                        # k3 loops (Sec. 4 screens; cheap)
+  adaptive: 4                  # Sec. 4 scenario runs (Figs. 3-6)
+
 sweep:                         # Sec. 3: every (seeing, defocus, gain) is one closed loop of loop.iterations
   seeing_arcsec: {start: 0.2, stop: 1.4, num: 22}  # Sec. 3: 22 seeing values between 0.2" and 1.4" (at 0.5 um)
   defocus_m: {start: 0.1, stop: 1.8, step: 0.1}    # Sec. 3: l = 0.1 .. 1.8 m (each must be a bank value)

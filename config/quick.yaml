@@ -28,3 +28,11 @@ adaptive:
     random: {steps: 6}
     faint: {steps: 6}
     faint_aperture: {steps: 6}
+
+# Two realisations (the second on a defocus window around the first's optimum), so the
+# figures show spreads; the paper-scale run uses more (config/config.yaml).
+realizations:
+  count: 2
+  longexposure: 4
+  k3: 2
+  adaptive: 2

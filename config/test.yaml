@@ -41,3 +41,10 @@ adaptive:
     random: {steps: 3}
     faint: {steps: 3, magnitudes: [5.0, 11.0]}
     faint_aperture: {steps: 3, magnitudes: [11.0]}
+
+realizations:
+  count: 2                     # the second realisation runs a window of one step each side
+  sweep_window: 1
+  longexposure: 2
+  k3: 2
+  adaptive: 2

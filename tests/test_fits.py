@@ -209,7 +209,7 @@ def test_make_fits_dataset_on_a_consistent_synthetic_case(paper_cfg):
     # Eq. 4 defocus is l0 and its Strehl the optimum (seeing 0.4": the NaN cell costs 0.001)
     sweep = synthetic_sweep()
     le = synthetic_longexposure(_theta50_for(L_TRUE, paper_cfg, 0.7))
-    ds = make_fits_dataset(sweep, le, paper_cfg)
+    ds = make_fits_dataset(sweep, le, paper_cfg).isel(realization=0)
     assert float(ds["k2"]) == pytest.approx(0.7, rel=1e-12)
     assert float(ds["k2_uncertainty"]) == pytest.approx(0.0, abs=1e-12)
     np.testing.assert_allclose(ds["defocus_eq4"], L_TRUE, atol=1e-12)
@@ -230,6 +230,7 @@ def test_make_fits_dataset_on_a_consistent_synthetic_case(paper_cfg):
     sweep = synthetic_sweep(l_true, seeing)
     sweep["strehl"][7] = np.nan
     ds = make_fits_dataset(sweep, synthetic_longexposure(theta, seeing), paper_cfg)
+    ds = ds.isel(realization=0)
     keep = np.arange(22) != 7
     k_ref = np.sum(x[keep] * l_true[keep]) / np.sum(x[keep] ** 2)
     assert float(ds["k2"]) == pytest.approx(k_ref, rel=1e-12)
@@ -278,3 +279,37 @@ def test_malformed_input_stores_give_clear_errors(tmp_path, paper_cfg):
     empty["strehl"][1:] = np.nan
     with pytest.raises(ValueError, match="at least 2"):
         make_fits_dataset(empty, good_le, paper_cfg)
+
+
+def test_realisations_are_fitted_each_and_k2_from_all(paper_cfg):
+    """Two realisations with l0 on lines of slopes 0.6 and 0.8: each fit recovers its own
+    slope, the pooled k2 is the least-squares slope through all points, and the spreads are
+    the sample standard deviations over the two."""
+    seeing = np.linspace(0.2, 1.4, 22)
+    theta = 0.9 * seeing
+    x = eq4_abscissa(theta * ARCSEC, 1.65e-6, 0.7e-6, 474.0, 80, 7.9)
+    lines = [snap(k * x, DEFOCUS) for k in (0.6, 0.8)]
+    sweep = xr.concat([synthetic_sweep(l0, seeing) for l0 in lines], dim="realization")
+    sweep = sweep.assign_coords(realization=("realization", [0, 1]))
+    # theta50 of three realisations (the long exposure may hold more than the sweep)
+    le = xr.concat([synthetic_longexposure(theta, seeing)] * 3, dim="realization")
+    le = le.assign_coords(realization=("realization", [0, 1, 2]))
+    ds = make_fits_dataset(sweep, le, paper_cfg)
+    assert ds.sizes["realization"] == 2 and ds["l0"].dims == ("realization", "seeing")
+    for r, l0 in enumerate(lines):
+        np.testing.assert_allclose(ds["l0"].isel(realization=r), l0)
+        ref = np.sum(x * l0) / np.sum(x**2)
+        assert float(ds["k2_realization"][r]) == pytest.approx(ref, rel=1e-12)
+    both_x, both_l = np.r_[x, x], np.r_[lines[0], lines[1]]
+    k, k_err = fit_through_origin(both_x, both_l)
+    assert float(ds["k2"]) == pytest.approx(k, rel=1e-12)
+    assert float(ds["k2_uncertainty"]) == pytest.approx(k_err, rel=1e-12)
+    assert float(ds["k2_spread"]) == pytest.approx(np.std(ds["k2_realization"], ddof=1))
+    np.testing.assert_allclose(ds["l0_mean"], (lines[0] + lines[1]) / 2)
+    np.testing.assert_allclose(ds["l0_spread"], np.abs(lines[0] - lines[1]) / np.sqrt(2))
+    assert ds.attrs["realizations"] == 2
+    for name in ("k2", "k2_spread", "l0_mean", "l0_spread", "k2_realization"):
+        assert "units" in ds[name].attrs and "long_name" in ds[name].attrs, name
+    # a long exposure lacking a realisation of the sweep is refused, naming it
+    with pytest.raises(ValueError, match=r"realisation\(s\) \[1\]"):
+        make_fits_dataset(sweep, le.isel(realization=[0]), paper_cfg)

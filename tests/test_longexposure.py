@@ -117,8 +117,10 @@ def test_longexposure_dataset_schema(longexp, cfg):
     scale = cfg["loop"]["science_wavelength_m"] / (n_fft * dx) / ARCSEC
     assert ds["image_x"].values[n_fft // 2] == 0.0
     assert ds["image_x"].values[1] - ds["image_x"].values[0] == pytest.approx(scale, rel=1e-12)
-    for name in ("theta50", "theta50_reference", "theta50_centred"):
-        assert ds[name].dims == ("seeing",) and ds[name].attrs["units"] == "arcsec"
+    for name in ("theta50", "theta50_centred", "pointing_x", "pointing_y"):
+        assert ds[name].dims == ("realization", "seeing") and ds[name].attrs["units"] == "arcsec"
+    assert ds.sizes["realization"] == cfg["realizations"]["longexposure"]
+    assert ds["theta50_reference"].dims == ("seeing",)
     for name, var in {**ds.data_vars, **ds.coords}.items():
         assert "units" in var.attrs and "long_name" in var.attrs, name
     # the frames span the whole screen: (256 - 52) columns of 16.5 cm
@@ -127,13 +129,18 @@ def test_longexposure_dataset_schema(longexp, cfg):
 
 
 def test_theta50_grows_with_seeing_and_follows_kolmogorov(longexp):
-    t50 = longexp["theta50"].values
+    t50 = longexp["theta50"].sel(realization=0).values
     ref = longexp["theta50_reference"].values
     assert np.all(np.diff(t50) > 0)
     assert np.all(np.diff(ref) > 0)
     # measured 0.853 and 0.878; one short screen scatters by sd ~0.12 (module notes)
     ratio = t50 / ref
     assert np.all((ratio > 0.8) & (ratio < 1.25)), ratio
+    # realisation 1 has its own screen: another sample of the same statistics
+    other = longexp["theta50"].sel(realization=1).values
+    assert not np.array_equal(other, t50)
+    assert np.all(np.diff(other) > 0)
+    assert np.all((other / ref > 0.7) & (other / ref < 1.4)), other / ref
     # theta50 is recomputed independently from the stored image (float32) with the pixel
     # method: it must agree with the exact Fourier value to well under a pixel
     img = longexp["image"].isel(seeing=-1).values.astype(float)
@@ -151,7 +158,8 @@ def test_theta50_on_a_long_screen_matches_kolmogorov():
             "imaging": {"exposure_iterations": 400},
         },
     )
-    ds = make_longexposure_dataset(System.from_dataset(make_system_dataset(cfg), cfg), cfg)
+    system = System.from_dataset(make_system_dataset(cfg), cfg)
+    ds = make_longexposure_dataset(system, cfg, realizations=1).isel(realization=0)
     ratio = (ds["theta50"] / ds["theta50_reference"]).values
     # measured 0.911 and 0.902 (other screens, seeds 0..5: 0.94 .. 1.00 at 0.4", 0.92 .. 0.97
     # at 1.0"); against 0.853 and 0.878 with the 256-column screen of the test config

@@ -1,5 +1,5 @@
-"""The sweep split into per-seeing Snakemake jobs (``sweep.split: seeing``) and merged gives
-the store of the unsplit run, bit for bit.
+"""The sweep split into per-(realisation, seeing) Snakemake jobs (``sweep.split: seeing``)
+and merged gives the store of the unsplit run, bit for bit.
 
 Both runs go through Snakemake on config/test.yaml, each in its own scratch directory, to
 the target results/sweep.zarr. Every chunk file and every array's metadata of the two
@@ -20,8 +20,10 @@ from pathlib import Path
 import pytest
 import xarray as xr
 
-from curvao.config import config_hash, load_config, stage_hash, sweep_axes
+from curvao.config import config_hash, load_config, sweep_axes
+from curvao.realizations import count as realization_count
 from curvao.sweep import merge_parts, part_labels
+from curvao.sweep_store import store_hash
 
 REPO = Path(__file__).resolve().parents[1]
 TEST_CONFIG = REPO / "config" / "test.yaml"
@@ -63,6 +65,14 @@ def runs(tmp_path_factory, split_yaml):
     return whole, split
 
 
+def _part_paths(workdir: Path, cfg: dict) -> list[Path]:
+    return [
+        workdir / "results" / "sweep" / f"realization_{r}" / f"seeing_{label}.zarr"
+        for r in range(realization_count(cfg))
+        for label in part_labels(cfg)
+    ]
+
+
 def _files(store: Path) -> dict[str, bytes]:
     return {str(p.relative_to(store)): p.read_bytes() for p in store.rglob("*") if p.is_file()}
 
@@ -77,7 +87,9 @@ def test_split_dry_run_has_one_sweep_job_per_seeing(tmp_path, split_yaml):
         parts = line.split()
         if len(parts) == 2 and parts[1].isdigit():
             stats[parts[0]] = int(parts[1])
-    assert stats.get("sweep_seeing") == n_seeing, _report(proc)
+    n_real = realization_count(cfg)
+    assert n_real > 1  # the test configuration has realisations to split
+    assert stats.get("sweep_part") == n_real * n_seeing, _report(proc)
     assert stats.get("sweep_merge") == 1 and "sweep" not in stats, _report(proc)
 
 
@@ -97,7 +109,7 @@ def test_split_and_unsplit_stores_are_identical(runs, split_yaml):
     assert meta_a == meta_b  # consolidated metadata of every array
     assert attrs_a["config_hash"] == config_hash(cfg_whole)
     assert attrs_b["config_hash"] == config_hash(cfg_split)
-    assert attrs_a["stage_hash"] == attrs_b["stage_hash"] == stage_hash(cfg_whole, "sweep")
+    assert attrs_a["stage_hash"] == attrs_b["stage_hash"] == store_hash(cfg_whole)
     for key in ("created_utc", "config_hash"):
         attrs_a.pop(key)
         attrs_b.pop(key)
@@ -107,23 +119,23 @@ def test_split_and_unsplit_stores_are_identical(runs, split_yaml):
         xr.open_zarr(whole / TARGET).drop_attrs(deep=False),
         xr.open_zarr(split / TARGET).drop_attrs(deep=False),
     )
-    labels = part_labels(cfg_split)
-    for label in labels:
-        assert (split / "logs" / "sweep" / f"seeing_{label}.log").is_file()
+    for path in _part_paths(split, cfg_split):
+        log = split / "logs" / path.relative_to(split / "results").with_suffix(".log")
+        assert log.is_file(), log
     assert not (whole / "results" / "sweep").exists()
 
 
 def test_merge_checks_its_parts(runs, split_yaml, tmp_path):
     _, split = runs
     cfg = load_config(REPO / "config" / "config.yaml", TEST_CONFIG, split_yaml)
-    parts = [split / "results" / "sweep" / f"seeing_{lab}.zarr" for lab in part_labels(cfg)]
+    parts = _part_paths(split, cfg)
     # any order of the parts gives the same store
     merged = merge_parts(parts[::-1], tmp_path / "merged.zarr", cfg).load()
     xr.testing.assert_identical(
         merged.drop_attrs(deep=False),
         xr.open_zarr(split / TARGET).load().drop_attrs(deep=False),
     )
-    with pytest.raises(ValueError, match="no part store holds seeing indices"):
+    with pytest.raises(ValueError, match="no part store holds"):
         merge_parts(parts[:1], tmp_path / "m1.zarr", cfg)
     copy = tmp_path / "copy.zarr"
     shutil.copytree(parts[0], copy)
@@ -143,7 +155,7 @@ def test_merge_checks_its_parts(runs, split_yaml, tmp_path):
 
 PROFILE = REPO / "profiles" / "slurm" / "config.yaml"
 PROFILED_RULES = {
-    "system", "bank_entry", "bank", "sweep", "sweep_seeing", "sweep_merge",
+    "system", "bank_entry", "bank", "sweep", "sweep_part", "sweep_merge",
     "longexposure", "fits", "fig2",
 }  # fmt: skip
 

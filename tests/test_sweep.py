@@ -82,11 +82,14 @@ def test_interrupted_sweep_resumes_to_the_uninterrupted_result(stores, tmp_path)
     # the restart runs only the missing tasks
     lines = []
     done = run_full(cfg, root, work, n_workers=1, report=lines.append)
-    assert done.all()
-    assert f"{n_seeing * n_defocus - 2} to run" in lines[0]
+    total = int(ref["done"].sum())
+    np.testing.assert_array_equal(done, ref["done"].values)
+    # only realisation 0's remaining tasks are ready; the others are planned as its rows end
+    assert f"{n_seeing * n_defocus - 2} ready to run" in lines[0]
+    assert lines[1].startswith("sweep: estimated cost: ") and "loop iterations" in lines[1]
     # each task's time against its transforms timed beside it, and the run's total
-    assert all("x its FFTs alone" in line for line in lines[1:-2])
-    assert f"sweep: {n_seeing * n_defocus - 2} tasks ran" in lines[-2]
+    assert all("x its FFTs alone" in line for line in lines[2:-2])
+    assert f"sweep: {total - 2} tasks ran" in lines[-2]
     # and where the loops' time went, stage by stage, the shares adding up to 100 %
     assert lines[-1].startswith("sweep: the loops' time by stage: ")
     parts = [part.split() for part in lines[-1].split(": ", 2)[2].split(", ")]
@@ -107,7 +110,7 @@ def test_work_store_of_another_configuration_is_replaced(stores, tmp_path):
     open_or_create_work_store(work, cfg)
     import zarr
 
-    zarr.open_group(str(work), mode="r+")["done"][0, 0] = True
+    zarr.open_group(str(work), mode="r+")["done"][0, 0, 0] = True
     assert open_or_create_work_store(work, cfg).sum() == 1  # same config: kept
     other = {**cfg, "loop": {**cfg["loop"], "iterations": 150}}
     assert open_or_create_work_store(work, other).sum() == 0  # other config: afresh
@@ -137,7 +140,9 @@ def test_failed_tasks_are_reported_and_the_others_kept(stores, tmp_path, monkeyp
     assert "not in the bank" in str(info.value)
     assert sum("failed (KeyError" in line for line in lines) == n_seeing
     done = xr.open_zarr(work)["done"].values
-    np.testing.assert_array_equal(done, [[True, True, False]] * n_seeing)
+    # realisation 0's rows stay unfinished, so the window of realisation 1 is never planned
+    np.testing.assert_array_equal(done[0], [[True, True, False]] * n_seeing)
+    assert not done[1:].any()
 
 
 def test_part_runs_cover_their_seeing_rows_only(stores, tmp_path, monkeypatch):
@@ -145,10 +150,11 @@ def test_part_runs_cover_their_seeing_rows_only(stores, tmp_path, monkeypatch):
     monkeypatch.delenv("DASK_SCHEDULER_ADDRESS", raising=False)
     seeing, defocus, _ = sweep_axes(cfg)
     work = tmp_path / "part.zarr"
-    done = run_full(cfg, root, work, n_workers=1, seeing_indices=[1])
-    assert done.shape == (1, defocus.size) and done.all()
+    done = run_full(cfg, root, work, n_workers=1, seeing_indices=[1], realizations=[0])
+    assert done.shape == (1, 1, defocus.size) and done.all()
     part = xr.open_zarr(work)
     assert part.attrs["seeing_indices"] == [1]
+    assert part.attrs["realization_indices"] == [0]
     np.testing.assert_array_equal(part["seeing"].values, seeing[[1]])
     # a work store of another part is not resumed
     assert open_or_create_work_store(work, cfg, [0]).sum() == 0

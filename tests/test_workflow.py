@@ -92,15 +92,19 @@ def test_bank_store(run_dir, cfg):
 def test_sweep_store(run_dir, cfg):
     ds = xr.open_zarr(run_dir / "results" / "sweep.zarr", consolidated=True)
     seeing, defocus, gain = sweep_axes(cfg)
+    dims = ("realization", "seeing", "defocus", "gain")
     for name in ("strehl", "residual_rms", "turbulence_rms", "dm_phase_variance", "diverged"):
-        assert ds[name].dims == ("seeing", "defocus", "gain"), name
+        assert ds[name].dims == dims, name
+    assert ds.sizes["realization"] == cfg["realizations"]["count"] > 1
     np.testing.assert_allclose(ds["seeing"].values, seeing)
     np.testing.assert_allclose(ds["defocus"].values, defocus)
     np.testing.assert_allclose(ds["gain"].values, gain)
     assert ds["seeing"].attrs["units"] == "arcsec" and ds["defocus"].attrs["units"] == "m"
-    assert bool(ds["done"].all())
+    assert bool(ds["done"].sel(realization=0).all())
+    done = ds["done"].values
     strehl = ds["strehl"].values
-    assert np.all(np.isfinite(strehl)) and np.all((strehl > 0) & (strehl <= 1))
+    assert np.all(np.isfinite(strehl[done])) and np.all((strehl[done] > 0) & (strehl[done] <= 1))
+    assert np.all(np.isnan(strehl[~done]))
     assert ds.attrs["stage"] == "sweep"
     _check_conventions(ds, cfg)
     assert (run_dir / "logs" / "sweep.log").is_file()
@@ -108,17 +112,21 @@ def test_sweep_store(run_dir, cfg):
 
 def test_longexposure_and_fits_stores(run_dir, cfg):
     le = xr.open_zarr(run_dir / "results" / "longexposure.zarr", consolidated=True)
-    assert le["theta50"].dims == ("seeing",) and le["theta50"].attrs["units"] == "arcsec"
+    assert le["theta50"].dims == ("realization", "seeing")
+    assert le["theta50"].attrs["units"] == "arcsec"
     assert le["image"].dims[0] == "seeing"
-    assert np.all(np.diff(le["theta50"].values) > 0)  # worse seeing, wider image
+    assert np.all(np.diff(le["theta50"].values, axis=1) > 0)  # worse seeing, wider image
     _check_conventions(le, cfg)
     fits = xr.open_zarr(run_dir / "results" / "fits.zarr", consolidated=True)
     for name in ("l0", "g0", "strehl_optimum", "eq4_abscissa", "defocus_eq4", "strehl_eq4"):
+        assert fits[name].dims == ("realization", "seeing"), name
+    assert fits["strehl_constant"].dims == ("realization", "policy", "seeing")
+    for name in ("l0_mean", "l0_spread", "strehl_optimum_mean", "strehl_optimum_spread"):
         assert fits[name].dims == ("seeing",), name
-    assert fits["strehl_constant"].dims == ("policy", "seeing")
     assert np.isfinite(float(fits["k2"])) and float(fits["k2"]) > 0
+    assert np.isfinite(float(fits["k2_spread"]))
     sweep = xr.open_zarr(run_dir / "results" / "sweep.zarr", consolidated=True)
-    # the optimum is the sweep's maximum over defocus and gain
+    # the optimum is the sweep's maximum over defocus and gain, per realisation
     np.testing.assert_allclose(
         fits["strehl_optimum"].values, sweep["strehl"].max(["defocus", "gain"]).values
     )

@@ -19,8 +19,9 @@
 #
 # Sweep, unsplit (sweep.split: none, the default): one job `sweep` with 16 CPUs, about
 # 22 core-hours of loops for the full grid, so about 1.5 h.
-# Sweep, split (sweep.split: seeing): 22 jobs `sweep_seeing` (one per seeing value, each
-# about 1 core-hour, its longest task ~12 min: the 10 loops at l = 0.1 m) and a short
+# Sweep, split (sweep.split: seeing): 22 jobs `sweep_part` per realisation (one per seeing
+# value; realisation 0 about 1 core-hour each, the others less: a defocus window; the
+# longest task ~12 min: the 10 loops at l = 0.1 m) and a short
 # `sweep_merge`. An interrupted or timed-out sweep job resumes from results/work/ when it
 # is run again (retries below, or a second snakemake call).
 # Rules not listed (the Sec. 4 stage: k3, adaptive, fig3-fig6) get default-resources;
@@ -49,7 +50,7 @@ set-threads:
   bank_entry: 1
   bank: 1
   sweep: 16
-  sweep_seeing: 8
+  sweep_part: 8
   sweep_merge: 1
   longexposure: 1
   fits: 1
@@ -68,7 +69,7 @@ set-resources:
   sweep:                       # 16 dask workers (+ client and scheduler) of ~0.3 GB each
     mem_mb: 8000
     runtime: 240
-  sweep_seeing:                # 8 dask workers
+  sweep_part:                # 8 dask workers
     mem_mb: 4000
     runtime: 60
   sweep_merge:

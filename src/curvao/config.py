@@ -380,6 +380,23 @@ def _cross_checks(cfg: Mapping) -> None:
             f"< loop.iterations = {loop['iterations']!r}",
         )
 
+    reals = cfg.get("realizations")
+    if reals is not None:
+        if reals["longexposure"] < reals["count"]:
+            raise _not_allowed(
+                "realizations.longexposure",
+                reals["longexposure"],
+                f">= realizations.count = {reals['count']!r} (the fits use one theta50 per "
+                "sweep realisation)",
+            )
+        if atm.get("screen_file") and reals["count"] > 1:
+            raise _not_allowed(
+                "realizations.count",
+                reals["count"],
+                "1 while atmosphere.screen_file is set (a file is one screen; realisations "
+                "need generated screens)",
+            )
+
     grid = cfg["bank"]["defocus_m"]
     if grid["start"] > grid["stop"]:
         raise _not_allowed(
@@ -480,15 +497,17 @@ def config_hash(cfg: Mapping) -> str:
 _SYSTEM = ("seed", "telescope", "wfs", "dm", "atmosphere")
 _BANK = (*_SYSTEM, "calibration", "bank")
 _SWEEP = (*_BANK, "source", "loop", "sweep")
+_SWEEP_REALIZATIONS = ("realizations.count", "realizations.sweep_window")
 STAGE_SECTIONS: dict[str, tuple[str, ...]] = {
     "system": _SYSTEM,
     "calibration": (*_SYSTEM, "calibration"),
     "bank": _BANK,
+    # the tasks of realisation 0 (their part stores); the whole store: curvao.sweep_store
     "sweep": _SWEEP,
-    "longexposure": (*_SYSTEM, "loop", "imaging", "sweep"),
-    "fits": (*_SWEEP, "imaging"),
-    "k3": (*_SWEEP, "imaging", "adaptive"),
-    "adaptive": (*_SWEEP, "imaging", "adaptive"),
+    "longexposure": (*_SYSTEM, "loop", "imaging", "sweep", "realizations.longexposure"),
+    "fits": (*_SWEEP, "imaging", *_SWEEP_REALIZATIONS, "realizations.longexposure"),
+    "k3": (*_SWEEP, "imaging", "adaptive", *_SWEEP_REALIZATIONS, "realizations.k3"),
+    "adaptive": (*_SWEEP, "imaging", "adaptive", *_SWEEP_REALIZATIONS, "realizations.adaptive"),
 }
 
 
@@ -519,7 +538,15 @@ def stage_hash(cfg: Mapping, stage: str) -> str:
         raise ValueError(
             f"unknown stage {stage!r} (known: {', '.join(STAGE_SECTIONS)}, all)"
         ) from None
-    picked = {key: cfg[key] for key in sections if key in cfg}
+    picked: dict[str, Any] = {}
+    for key in sections:
+        section, _, sub = key.partition(".")
+        if section not in cfg:
+            continue
+        if not sub:
+            picked[section] = cfg[section]
+        elif isinstance(cfg[section], Mapping) and sub in cfg[section]:
+            picked.setdefault(section, {})[sub] = cfg[section][sub]
     for dotted in HASH_IGNORED:
         section, key = dotted.split(".")
         if section in picked and isinstance(picked[section], Mapping):

@@ -121,8 +121,13 @@ def _title(sweep: xr.Dataset) -> str:
     title = "Defocus distance versus seeing (paper Fig. 2)"
     if parts:
         title += ": " + ", ".join(parts)
+    if "realization" in sweep.dims:
+        title += f"; {sweep.sizes['realization']} realisations"
     if "done" in sweep.variables:
-        done = np.asarray(sweep["done"].values, dtype=bool)
+        done_da = sweep["done"]
+        if "realization" in done_da.dims:  # realisations > 0 run a window only
+            done_da = done_da.sel(realization=0)
+        done = np.asarray(done_da.values, dtype=bool)
         if done.size and not done.all():
             title += f"\nsweep incomplete: {done.sum()} of {done.size} (seeing, defocus) tasks done"
     return title
@@ -133,12 +138,15 @@ def plot_fig2(sweep: xr.Dataset, fits: xr.Dataset) -> Figure:
 
     Left panel: long-exposure Strehl ratio at the science wavelength versus seeing. Right
     panel: defocus distance l versus seeing. Triangles: best defocus per seeing (``l0``,
-    ``strehl_optimum``). Dashed, dotted, dash-dotted: defocus held at the minimum, mean and
-    maximum of l0 with the gain re-optimised per seeing (``strehl_constant``; the held
-    distances ``constant_defocus`` are the horizontal lines on the right). Solid: defocus
-    prescribed by Eq. 4 from the long-exposure image (``defocus_eq4``, ``strehl_eq4``), with
-    k2 in the legend; a thin line on the right shows Eq. 4 before snapping to the grid
-    (``defocus_eq4_unsnapped``, or ``k2 * eq4_abscissa``) when the store has it.
+    ``strehl_optimum``); with several realisations, their mean with error bars of one
+    standard deviation over realisations (``l0_mean``, ``l0_spread``, ...), the curves
+    being those of realisation 0, the one with the full grid. Dashed, dotted, dash-dotted:
+    defocus held at the minimum, mean and maximum of l0 with the gain re-optimised per
+    seeing (``strehl_constant``; the held distances ``constant_defocus`` are the horizontal
+    lines on the right). Solid: defocus prescribed by Eq. 4 from the long-exposure image
+    (``defocus_eq4``, ``strehl_eq4``), with k2 in the legend; a thin line on the right shows
+    Eq. 4 before snapping to the grid (``defocus_eq4_unsnapped``, or ``k2 * eq4_abscissa``)
+    when the store has it.
 
     Parameters
     ----------
@@ -161,6 +169,12 @@ def plot_fig2(sweep: xr.Dataset, fits: xr.Dataset) -> Figure:
         or its seeing grid differs from the sweep's.
     """
     _require(fits, (*FIG2_FITS_VARIABLES, "seeing", "policy"), "fits store")
+    spread = None
+    if "realization" in fits.dims:
+        n_real = fits.sizes["realization"]
+        if n_real > 1 and all(f"{n}_spread" in fits for n in ("l0", "strehl_optimum")):
+            spread = {n: (fits[f"{n}_mean"], fits[f"{n}_spread"]) for n in ("l0", "strehl_optimum")}
+        fits = fits.sel(realization=0, drop=True)
     policies = [str(p) for p in np.asarray(fits["policy"].values)]
     absent = [p for p in POLICY_STYLES if p not in policies]
     if absent:
@@ -186,13 +200,23 @@ def plot_fig2(sweep: xr.Dataset, fits: xr.Dataset) -> Figure:
         return np.asarray(da.transpose("seeing").values, dtype=float)[order]
 
     k2 = format_plus_minus(_scalar(fits, "k2"), _scalar(fits, "k2_uncertainty"))
+    if "k2_spread" in fits and math.isfinite(_scalar(fits, "k2_spread")):
+        k2 += f", sd {_scalar(fits, 'k2_spread'):.3f} over realisations"
     handles: list[Line2D] = []
 
     # Triangles: best defocus per seeing.
-    (h,) = ax_s.plot(
-        x, values("strehl_optimum"), label="best l and g per seeing (l0)", **_OPTIMUM_STYLE
-    )
-    ax_l.plot(x, values("l0"), **_OPTIMUM_STYLE)
+    if spread is None:
+        (h,) = ax_s.plot(
+            x, values("strehl_optimum"), label="best l and g per seeing (l0)", **_OPTIMUM_STYLE
+        )
+        ax_l.plot(x, values("l0"), **_OPTIMUM_STYLE)
+    else:
+        label = f"best l and g per seeing (l0): mean ± sd of {n_real} realisations"
+        for ax, name in ((ax_s, "strehl_optimum"), (ax_l, "l0")):
+            mean, sd = (
+                np.asarray(v.transpose("seeing").values, float)[order] for v in spread[name]
+            )
+            h = ax.errorbar(x, mean, yerr=sd, capsize=3, label=label, **_OPTIMUM_STYLE)
     handles.append(h)
 
     # Constant defocus at the minimum / mean / maximum of l0, gain re-optimised.

@@ -39,6 +39,7 @@ __all__ = [
     "fit_through_origin",
     "make_fits_dataset",
     "optimum",
+    "reference_realization",
     "require",
     "snap",
 ]
@@ -306,6 +307,28 @@ def _check_same_seeing(sweep, longexposure, sweep_path, longexposure_path) -> No
         )
 
 
+def _summary(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Mean and sample standard deviation (ddof 1; NaN for one value) over axis 0, of the
+    finite values only."""
+    values = np.asarray(values, dtype=float)
+    n = np.isfinite(values).sum(axis=0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        total = np.where(np.isfinite(values), values, 0.0).sum(axis=0)
+        mean = np.where(n > 0, total / np.maximum(n, 1), np.nan)
+        dev = np.where(np.isfinite(values), values - mean, 0.0)
+        spread = np.where(n > 1, np.sqrt((dev**2).sum(axis=0) / np.maximum(n - 1, 1)), np.nan)
+    return mean, spread
+
+
+def reference_realization(fits: xr.Dataset) -> xr.Dataset:
+    """The fits with per-seeing values of realisation 0 (the one with the full sweep grid)
+    and the pooled scalars (``k2``), for stages that need one optimum per seeing (k3, the
+    Sec. 4 gain). A store without a ``realization`` dimension is returned as it is."""
+    if "realization" not in fits.dims:
+        return fits
+    return fits.sel(realization=0, drop=True)
+
+
 def make_fits_dataset(
     sweep: xr.Dataset,
     longexposure: xr.Dataset,
@@ -313,19 +336,129 @@ def make_fits_dataset(
     sweep_path: str | os.PathLike = "sweep dataset",
     longexposure_path: str | os.PathLike = "long-exposure dataset",
 ) -> xr.Dataset:
-    """The Sec. 3 fits: optimum, constant-defocus curves, k2 and the Eq. 4 defocus.
+    """The Sec. 3 fits per realisation, and k2 from all realisations.
+
+    Each realisation of the sweep is fitted on its own (optimum, constant-defocus curves,
+    k2 and the Eq. 4 defocus, with the theta50 of the same realisation); realisations > 0
+    ran only a defocus window around the optimum, so their constant-defocus and Eq. 4
+    values are NaN where the defocus is outside it. k2 is then fitted once more through
+    the points (eq4_abscissa, l0) of all realisations together.
 
     Parameters
     ----------
     sweep : xarray.Dataset
-        ``results/sweep.zarr``: ``strehl`` (seeing, defocus, gain).
+        ``results/sweep.zarr``: ``strehl`` (realization, seeing, defocus, gain); a store
+        without ``realization`` is one realisation.
     longexposure : xarray.Dataset
-        ``results/longexposure.zarr``: ``theta50`` (seeing) [arcsec], same seeing values.
+        ``results/longexposure.zarr``: ``theta50`` (realization, seeing) [arcsec], same
+        seeing values, at least the sweep's realisations.
     cfg : dict
         Validated configuration: ``telescope`` (f = focal_ratio x diameter_m, D),
         ``wfs.rings`` (N = their sum), ``wfs.wavelength_m``, ``loop.science_wavelength_m``.
     sweep_path, longexposure_path : str or path-like
         Names of the inputs in error messages.
+
+    Returns
+    -------
+    xarray.Dataset
+        Per realisation: ``l0``, ``g0``, ``strehl_optimum``, ``theta50``, ``eq4_abscissa``,
+        ``in_fit``, ``defocus_eq4_unsnapped``, ``defocus_eq4``, ``strehl_eq4``,
+        ``gain_eq4`` (realization, seeing); ``constant_defocus`` (realization, policy),
+        ``strehl_constant``, ``gain_constant`` (realization, policy, seeing);
+        ``k2_realization`` and ``k2_realization_uncertainty`` (realization). From all
+        realisations: ``k2`` and ``k2_uncertainty`` (scalars, the pooled fit), ``k2_spread``
+        (standard deviation of ``k2_realization``), and ``<name>_mean`` / ``<name>_spread``
+        (seeing) of ``l0``, ``g0``, ``strehl_optimum`` and ``theta50`` over realisations.
+    """
+    if "realization" not in sweep.dims:
+        sweep = sweep.expand_dims(realization=[0])
+    if "realization" not in longexposure["theta50"].dims:
+        longexposure = longexposure.expand_dims(realization=[0])
+    reals = [int(r) for r in sweep["realization"].values]
+    missing = sorted(set(reals) - {int(r) for r in longexposure["realization"].values})
+    if missing:
+        raise ValueError(
+            f"{longexposure_path}: no theta50 of realisation(s) {missing} of {sweep_path} "
+            "(realizations.longexposure must be >= realizations.count)"
+        )
+    per = [
+        _fits_one(
+            sweep.sel(realization=r),
+            longexposure.sel(realization=r),
+            cfg,
+            sweep_path,
+            longexposure_path,
+        )
+        for r in reals
+    ]
+    attrs = dict(per[0].attrs)
+    ds = xr.concat(per, dim="realization", data_vars="all", coords="minimal")
+    ds = ds.assign_coords(
+        realization=(
+            "realization",
+            np.asarray(reals),
+            {"units": "1", "long_name": "independent realisation (phase screen and noise seeds)"},
+        )
+    )
+    ds = ds.rename({"k2": "k2_realization", "k2_uncertainty": "k2_realization_uncertainty"})
+    x = ds["eq4_abscissa"].values
+    l0 = ds["l0"].values
+    ok = ds["in_fit"].values
+    k2, k2_err = fit_through_origin(x[ok], l0[ok])
+    k2_mean, k2_spread = _summary(ds["k2_realization"].values)
+
+    def var(dims, data, units, long_name):
+        return (dims, data, {"units": units, "long_name": long_name})
+
+    extra = {
+        "k2": var(
+            (),
+            k2,
+            "1",
+            "Eq. 4 coefficient k2: least-squares slope of l0 vs "
+            "eq4_abscissa, through the points of all realisations",
+        ),
+        "k2_uncertainty": var(
+            (),
+            k2_err,
+            "1",
+            "standard error of the pooled k2 (residual scatter, n - 1 degrees of freedom)",
+        ),
+        "k2_spread": var(
+            (), k2_spread, "1", "standard deviation of k2_realization over realisations (ddof 1)"
+        ),
+    }
+    for name in ("l0", "g0", "strehl_optimum", "theta50"):
+        mean, spread = _summary(ds[name].values)
+        units = ds[name].attrs.get("units", "1")
+        extra[f"{name}_mean"] = var("seeing", mean, units, f"{name}, mean over realisations")
+        extra[f"{name}_spread"] = var(
+            "seeing", spread, units, f"{name}, standard deviation over realisations (ddof 1)"
+        )
+    ds["k2_realization"].attrs["long_name"] = "k2 of each realisation's own fit"
+    ds["k2_realization_uncertainty"].attrs["long_name"] = (
+        "standard error of k2_realization (residual scatter)"
+    )
+    ds = ds.assign(extra)
+    attrs.update(
+        {
+            "fit_points": int(ok.sum()),
+            "realizations": len(reals),
+            "k2": k2,
+            "k2_uncertainty": k2_err,
+            "k2_spread": float(k2_spread),
+            "k2_mean": float(k2_mean),
+        }
+    )
+    ds.attrs = attrs
+    return ds
+
+
+def _fits_one(sweep: xr.Dataset, longexposure: xr.Dataset, cfg: dict, sweep_path, le_path):
+    """The Sec. 3 fits of one realisation (see :func:`make_fits_dataset`).
+
+    The inputs are one realisation's ``strehl`` (seeing, defocus, gain) and ``theta50``
+    (seeing); the other parameters as :func:`make_fits_dataset`.
 
     Returns
     -------
@@ -343,8 +476,8 @@ def make_fits_dataset(
         fewer than two seeing values with a finite optimum.
     """
     require(sweep, sweep_path, SWEEP_VARIABLES, ordered=False)
-    require(longexposure, longexposure_path, LONGEXPOSURE_VARIABLES, ordered=False)
-    _check_same_seeing(sweep, longexposure, sweep_path, longexposure_path)
+    require(longexposure, le_path, LONGEXPOSURE_VARIABLES, ordered=False)
+    _check_same_seeing(sweep, longexposure, sweep_path, le_path)
 
     tel = cfg["telescope"]
     diameter = float(tel["diameter_m"])

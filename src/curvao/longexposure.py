@@ -74,7 +74,7 @@ from . import imaging
 from .config import sweep_axes
 from .pupil import crop, embed
 from .simulate import turbulence_sequence
-from .system import System
+from .system import System, for_realization
 from .units import ARCSEC, seeing_to_r0
 
 #: Variables (and their dims) :func:`load_system` needs in a system store.
@@ -337,31 +337,41 @@ def make_longexposure_dataset(
     system: System,
     cfg: dict,
     progress: Callable[[int, int, float], None] | None = None,
+    realizations: int | None = None,
 ) -> xr.Dataset:
-    """Long-exposure images and theta50 for every seeing of the sweep.
+    """Long-exposure images and theta50 for every seeing of the sweep and realisation.
 
     See the module notes for the choice of frames (spread evenly over the screen,
-    not consecutive loop frames) and the image sampling.
+    not consecutive loop frames) and the image sampling. Realisation ``r`` uses the Sec. 3
+    screen of that realisation (:func:`curvao.system.sec3_screen`), as the sweep's loops
+    of realisation ``r`` do.
 
     Parameters
     ----------
     system : System
-        The system (its screen and pupil).
+        The system (its screen, realisation 0, and pupil).
     cfg : dict
         Validated configuration: ``sweep.seeing_arcsec``, ``imaging.exposure_iterations``,
-        ``imaging.oversampling``, ``loop.science_wavelength_m``, ``telescope``.
+        ``imaging.oversampling``, ``loop.science_wavelength_m``, ``telescope``,
+        ``realizations.longexposure``.
     progress : callable, optional
-        ``progress(i, count, seeing)`` after each seeing.
+        ``progress(k, count, seeing)`` after each (realisation, seeing), ``k`` counting both.
+    realizations : int, optional
+        Number of realisations (default ``realizations.longexposure``).
 
     Returns
     -------
     xarray.Dataset
-        ``image`` (seeing, image_y, image_x) float32 [1], the full FFT field summing to 1;
-        ``theta50`` (about the optical axis, the value Eq. 4 uses), ``theta50_centred``
-        (about the exposure-mean tilt), ``pointing_x``/``pointing_y`` (that tilt) and
-        ``theta50_reference`` (seeing) [arcsec]; ``r0`` (seeing) [m] at the imaging
-        wavelength. ``image_y``/``image_x`` in arcsec from the optical axis.
+        ``image`` (seeing, image_y, image_x) float32 [1] of realisation 0, the full FFT
+        field summing to 1; ``theta50`` (about the optical axis, the value Eq. 4 uses),
+        ``theta50_centred`` (about the exposure-mean tilt), ``pointing_x``/``pointing_y``
+        (that tilt), all (realization, seeing) [arcsec]; ``theta50_reference`` (seeing)
+        [arcsec] and ``r0`` (seeing) [m] at the imaging wavelength. ``image_y``/``image_x``
+        in arcsec from the optical axis.
     """
+    from . import realizations as rz
+
+    n_real = rz.count(cfg, "longexposure") if realizations is None else int(realizations)
     seeing = sweep_axes(cfg)[0]
     frames = int(cfg["imaging"]["exposure_iterations"])
     oversampling = float(cfg["imaging"]["oversampling"])
@@ -374,21 +384,27 @@ def make_longexposure_dataset(
     n_fft = imaging.fft_size(m, oversampling)
 
     images = np.empty((seeing.size, n_fft, n_fft), dtype=np.float32)
-    t50, t50_centred, ref = (np.empty(seeing.size) for _ in range(3))
-    pointing = np.empty((seeing.size, 2))
+    t50, t50_centred = (np.empty((n_real, seeing.size)) for _ in range(2))
+    ref = np.empty(seeing.size)
+    pointing = np.empty((n_real, seeing.size, 2))
     r0 = np.asarray(seeing_to_r0(seeing, lam), dtype=float)
     scale = imaging.image_pixel_scale(lam, system.dx, n_fft)
-    for i, s in enumerate(seeing):
-        exp = long_exposure(system, float(s), offsets, oversampling)
-        scale = exp.pixel_scale
-        t50[i] = imaging.theta50(exp.image, scale) / ARCSEC
-        centred = recentre(exp.image, tuple(exp.mean_tilt / scale))
-        t50_centred[i] = imaging.theta50(centred, scale) / ARCSEC
-        ref[i] = imaging.kolmogorov_theta50(lam, float(r0[i]), diameter, obstruction) / ARCSEC
-        pointing[i] = exp.mean_tilt / ARCSEC
-        images[i] = exp.image
-        if progress is not None:
-            progress(i, seeing.size, float(s))
+    for r in range(n_real):
+        system_r = for_realization(system, r)
+        for i, s in enumerate(seeing):
+            exp = long_exposure(system_r, float(s), offsets, oversampling)
+            scale = exp.pixel_scale
+            t50[r, i] = imaging.theta50(exp.image, scale) / ARCSEC
+            centred = recentre(exp.image, tuple(exp.mean_tilt / scale))
+            t50_centred[r, i] = imaging.theta50(centred, scale) / ARCSEC
+            pointing[r, i] = exp.mean_tilt / ARCSEC
+            if r == 0:
+                ref[i] = (
+                    imaging.kolmogorov_theta50(lam, float(r0[i]), diameter, obstruction) / ARCSEC
+                )
+                images[i] = exp.image
+            if progress is not None:
+                progress(r * seeing.size + i, n_real * seeing.size, float(s))
 
     axis = (np.arange(n_fft) - n_fft // 2) * scale / ARCSEC
     wind = float(cfg["atmosphere"]["wind_speed_m_s"])
@@ -400,12 +416,12 @@ def make_longexposure_dataset(
                 images,
                 {
                     "units": "1",
-                    "long_name": "uncorrected long-exposure image at the imaging wavelength "
-                    "(the full FFT field sums to 1)",
+                    "long_name": "uncorrected long-exposure image at the imaging wavelength, "
+                    "realisation 0 (the full FFT field sums to 1)",
                 },
             ),
             "theta50": (
-                "seeing",
+                ("realization", "seeing"),
                 t50,
                 {
                     "units": "arcsec",
@@ -414,7 +430,7 @@ def make_longexposure_dataset(
                 },
             ),
             "theta50_centred": (
-                "seeing",
+                ("realization", "seeing"),
                 t50_centred,
                 {
                     "units": "arcsec",
@@ -423,13 +439,13 @@ def make_longexposure_dataset(
                 },
             ),
             "pointing_x": (
-                "seeing",
-                pointing[:, 0],
+                ("realization", "seeing"),
+                pointing[..., 0],
                 {"units": "arcsec", "long_name": "x offset of the exposure-mean tilt"},
             ),
             "pointing_y": (
-                "seeing",
-                pointing[:, 1],
+                ("realization", "seeing"),
+                pointing[..., 1],
                 {"units": "arcsec", "long_name": "y offset of the exposure-mean tilt"},
             ),
             "theta50_reference": (
@@ -448,6 +464,11 @@ def make_longexposure_dataset(
             ),
         },
         coords={
+            "realization": (
+                "realization",
+                np.arange(n_real),
+                {"units": "1", "long_name": "independent realisation (phase screen)"},
+            ),
             "seeing": ("seeing", seeing, dict(_SEEING_ATTRS)),
             "image_y": (
                 "image_y",

@@ -80,7 +80,7 @@ from .adaptive import DefocusController, eq5_abscissa, snap, windowed_mean
 from .bank import select_defocus
 from .cluster import make_client
 from .config import ConfigError, config_hash, defocus_values
-from .fits import eq4_abscissa, fit_through_origin, require
+from .fits import eq4_abscissa, fit_through_origin, reference_realization, require
 from .loop import LoopResult, run_closed_loop
 from .simulate import moving_window_phase, photon_noise
 from .system import System
@@ -1290,7 +1290,7 @@ def run_k3_stage(
     """The k3 loops of every seeing of ``fits.zarr`` with a finite l0, and the k3 dataset."""
     report = report or log.info
     check_adaptive_config(cfg)
-    fits = _open(fits_path)
+    fits = reference_realization(_open(fits_path))
     require(fits, fits_path, FITS_VARIABLES, ordered=False)
     s = np.asarray(fits["seeing"].values, dtype=float)
     l0 = np.asarray(fits["l0"].transpose("seeing").values, dtype=float)
@@ -1324,7 +1324,7 @@ def run_adaptive_stage(
     """Every scenario in both modes, and the scenario dataset."""
     report = report or log.info
     check_adaptive_config(cfg)
-    fits = _open(fits_path)
+    fits = reference_realization(_open(fits_path))
     require(fits, fits_path, {**FITS_VARIABLES, "k2": ()}, ordered=False)
     k3ds = _open(k3_path)
     require(k3ds, k3_path, {"k3": (), "k3_uncertainty": ()})

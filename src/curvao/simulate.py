@@ -8,6 +8,7 @@ import numpy as np
 
 from . import dm, kernels, turbulence
 from .loop import LoopResult, PhotonNoise, run_closed_loop, run_closed_loops
+from .realizations import stream_seed
 from .stages import StageClock
 from .system import System
 from .units import seeing_to_r0
@@ -88,10 +89,13 @@ def photon_noise(system: System, magnitude: float | None = None) -> PhotonNoise 
     return PhotonNoise(star, sky)
 
 
-def loop_seed(seed: int, seeing: float, defocus: float, gain: float) -> np.random.SeedSequence:
-    """Noise seed of one loop, derived from the master seed and the loop's parameters."""
+def loop_seed(
+    seed: int, seeing: float, defocus: float, gain: float, realization: int = 0
+) -> np.random.SeedSequence:
+    """Noise seed of one loop, derived from the master seed, the loop's parameters and its
+    realisation (:func:`curvao.realizations.stream_key`)."""
     key = [int(seed), round(seeing * 1000), round(defocus * 1000), round(gain * 1000)]
-    return np.random.SeedSequence(key)
+    return stream_seed(key, realization)
 
 
 def _loop_settings(
@@ -183,6 +187,7 @@ def run_loops(
     abort_ratio: float | None = None,
     progress: Callable[[int, int], None] | None = None,
     clock: StageClock | None = None,
+    realization: int = 0,
 ) -> list[LoopResult]:
     """Closed loops at several gains of one (seeing, defocus), in lockstep.
 
@@ -190,7 +195,8 @@ def run_loops(
     turbulence; see :func:`curvao.loop.run_closed_loops` for what is shared.
     Voltage histories are not kept. ``progress(t, iterations)`` is called after each
     iteration of the batch; ``clock`` books the batch's time stage by stage
-    (:mod:`curvao.stages`).
+    (:mod:`curvao.stages`). ``realization`` selects the noise streams
+    (:func:`loop_seed`); the turbulence is ``system``'s screen.
     """
     n_it, discard, seed, limit = _loop_settings(system, iterations, seed)
     sensor = system.sensor(defocus_m) if sensor is None else sensor
@@ -206,7 +212,10 @@ def run_loops(
         delay_frames=int(system.cfg["loop"]["delay_frames"]),
         wavelength_ratio=system.sensing_wavelength / system.science_wavelength,
         noise=photon_noise(system),
-        rngs=[np.random.default_rng(loop_seed(seed, seeing_arcsec, defocus_m, g)) for g in gains],
+        rngs=[
+            np.random.default_rng(loop_seed(seed, seeing_arcsec, defocus_m, g, realization))
+            for g in gains
+        ],
         voltage_limit=limit,
         keep_voltages=False,
         progress=progress,

@@ -1,13 +1,13 @@
-"""The Sec. 3 sweep: one closed loop per (seeing, defocus, gain), run as dask tasks.
+"""The Sec. 3 sweep: one closed loop per (realisation, seeing, defocus, gain), as dask tasks.
 
-Work is split into one task per (seeing, defocus): the task builds the sensor
+Work is split into one task per (realisation, seeing, defocus): the task builds the sensor
 once and runs the loops of every gain in lockstep (they share the turbulence and
 one mirror product per iteration, :func:`curvao.loop.run_closed_loops`). Results go
 into a *work store* (a Zarr store filled with NaN and a ``done`` flag per task) as
 tasks finish, each task into its own chunks, data first and the flag last. Restarting
 the sweep reopens the work store, keeps every task whose flag is set, and runs only the others:
 because every loop draws its noise from a seed derived from the master seed and
-its own (seeing, defocus, gain), the result does not depend on which tasks ran
+its own (realisation, seeing, defocus, gain), the result does not depend on which tasks ran
 before an interruption, on their order, or on the number of workers. When all
 tasks are done the work store is copied into the final product atomically.
 
@@ -22,62 +22,52 @@ rerun of that task elsewhere (dask's scheduler reschedules it, up to
 ``distributed.scheduler.allowed-failures`` deaths per task, 3 by default), and a task run
 twice gives the same numbers.
 
-The sweep can also be run in parts, a subset of the seeing values each (``seeing_indices``,
-used by Snakemake when ``sweep.split`` is ``seeing``); :func:`merge_parts` combines the
-finished part stores into the store a single run writes, bit for bit.
+Realisations (:mod:`curvao.realizations`): realisation 0 runs the whole grid; every other
+one, per seeing, a defocus window around realisation 0's optimum, planned from the stored
+results as they come (:func:`curvao.sweep_store.needed_tasks`), so its tasks start as soon
+as realisation 0's row of that seeing is finished.
+
+The sweep can also be run in parts, one (realisation, seeing) each (``seeing_indices``
+and ``realizations``, used by Snakemake when ``sweep.split`` is ``seeing``);
+:func:`curvao.sweep_store.merge_parts` combines the finished part stores into the store a
+single run writes, bit for bit. The stores themselves are described in
+:mod:`curvao.sweep_store`.
 """
 
 from __future__ import annotations
 
+import itertools
 import logging
 import os
-import tempfile
 import time
-import warnings
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
 import xarray as xr
 
+from . import realizations as rz
 from .bank import select_defocus
 from .cluster import make_client
-from .config import config_hash, stage_hash, sweep_axes
+from .config import config_hash, sweep_axes
 from .fft import FFTProbe
 from .simulate import run_loops
 from .stages import StageClock
-from .system import System
+from .sweep_store import (
+    RESULT_VARIABLES,
+    finalize,
+    merge_parts,
+    needed_tasks,
+    open_or_create_work_store,
+    part_hash,
+    part_labels,
+    read_state,
+    write_task,
+)
+from .system import System, for_realization
 from .wfs import CurvatureSensor
 
 log = logging.getLogger("curvao.sweep")
-
-#: Variables of the sweep store with dims (seeing, defocus, gain).
-RESULT_VARIABLES: dict[str, tuple[str, str, str]] = {
-    "strehl": ("1", "long-exposure Strehl at the imaging wavelength", "float64"),
-    "residual_rms": (
-        "rad",
-        "residual phase rms at the sensing wavelength, mean over kept iterations",
-        "float64",
-    ),
-    "turbulence_rms": (
-        "rad",
-        "uncorrected phase rms at the sensing wavelength, mean over kept iterations",
-        "float64",
-    ),
-    "dm_phase_variance": (
-        "rad2",
-        "mirror phase (2 k I V) spatial variance at the sensing wavelength, mean over kept "
-        "iterations",
-        "float64",
-    ),
-    "diverged": (
-        "1",
-        "loop diverged: final residual rms above sweep.divergence_ratio x open-loop rms, or "
-        "stopped early (sweep.abort_ratio)",
-        "bool",
-    ),
-}
-FILL = {"float64": np.nan, "bool": False}
 
 
 def loop_summary(res, divergence_ratio: float) -> dict[str, float | bool]:
@@ -110,11 +100,13 @@ def run_task(
     sensor: CurvatureSensor | None = None,
     progress: Callable[[int, int], None] | None = None,
     clock: StageClock | None = None,
+    realization: int = 0,
 ) -> dict[str, np.ndarray]:
-    """All gains of one (seeing, defocus): arrays of shape (n_gain,) per variable of
-    :data:`RESULT_VARIABLES`, and ``iterations_run`` (iterations each loop ran: all, or
+    """All gains of one (seeing, defocus) of a realisation: arrays of shape (n_gain,) per
+    variable of :data:`RESULT_VARIABLES`, and ``iterations_run`` (iterations each loop ran: all, or
     fewer where it was stopped early; not stored). ``sensor``, ``progress`` and
-    ``clock`` as :func:`curvao.simulate.run_loops`."""
+    ``clock`` as :func:`curvao.simulate.run_loops`; ``system`` holds the realisation's
+    screen (:func:`realization_system`)."""
     ratio = float(system.cfg["sweep"]["divergence_ratio"])
     abort = system.cfg["sweep"].get("abort_ratio")
     results = run_loops(
@@ -127,6 +119,7 @@ def run_task(
         abort_ratio=None if abort is None else float(abort),
         progress=progress,
         clock=clock,
+        realization=realization,
     )
     rows = [loop_summary(res, ratio) for res in results]
     out = {k: np.array([r[k] for r in rows]) for k in RESULT_VARIABLES}
@@ -141,6 +134,7 @@ def run_task(
 
 
 _INPUTS: dict[tuple[str, str, str], tuple[System, xr.Dataset]] = {}
+_SCREENS: dict[tuple[str, int], System] = {}
 
 
 def _worker_inputs(system_path: str, bank_path: str, cfg: dict) -> tuple[System, xr.Dataset]:
@@ -158,6 +152,7 @@ def _worker_inputs(system_path: str, bank_path: str, cfg: dict) -> tuple[System,
     key = (system_path, bank_path, config_hash(cfg))
     if key not in _INPUTS:
         _INPUTS.clear()
+        _SCREENS.clear()
         with dask.config.set(scheduler="synchronous"):
             system = System.from_dataset(open_store(system_path).load(), cfg)
             bank = open_store(bank_path).load()
@@ -165,14 +160,27 @@ def _worker_inputs(system_path: str, bank_path: str, cfg: dict) -> tuple[System,
     return _INPUTS[key]
 
 
+def realization_system(system: System, realization: int) -> System:
+    """``system`` with the Sec. 3 screen of ``realization`` (:func:`curvao.system.for_realization`),
+    kept for the next task of the same realisation."""
+    if int(realization) == 0:
+        return system
+    key = (config_hash(system.cfg), int(realization))
+    if key not in _SCREENS:
+        if len(_SCREENS) > 2:
+            _SCREENS.clear()
+        _SCREENS[key] = for_realization(system, realization)
+    return _SCREENS[key]
+
+
 def worker_task(
-    system_path: str, bank_path: str, cfg: dict, i: int, j: int
-) -> tuple[int, int, dict[str, np.ndarray], float, float, dict[str, float]]:
-    """Dask task: run task (i, j) from the stores.
+    system_path: str, bank_path: str, cfg: dict, r: int, i: int, j: int
+) -> tuple[int, int, int, dict[str, np.ndarray], float, float, dict[str, float]]:
+    """Dask task: run task (realisation r, seeing i, defocus j) from the stores.
 
     Returns
     -------
-    i, j : int
+    r, i, j : int
     results : dict
         As :func:`run_task`.
     seconds : float
@@ -188,6 +196,7 @@ def worker_task(
     """
     t0 = time.perf_counter()
     system, bank = _worker_inputs(system_path, bank_path, cfg)
+    system = realization_system(system, r)
     seeing, defocus, gains = sweep_axes(cfg)
     cmat = np.asarray(select_defocus(bank, float(defocus[j]))["command_matrix"].values)
     sensor = system.sensor(float(defocus[j]))
@@ -205,10 +214,11 @@ def worker_task(
         sensor=sensor,
         progress=probe,
         clock=clock,
+        realization=r,
     )
     fft_seconds = probe.seconds() * float(out["iterations_run"].sum())
     clock.take_off("other", probe.spent - burst)
-    return i, j, out, time.perf_counter() - t0 - probe.spent, fft_seconds, dict(clock.seconds)
+    return r, i, j, out, time.perf_counter() - t0 - probe.spent, fft_seconds, dict(clock.seconds)
 
 
 def stage_shares(seconds: dict[str, float]) -> str:
@@ -219,130 +229,6 @@ def stage_shares(seconds: dict[str, float]) -> str:
         return "nothing booked"
     ranked = sorted(seconds.items(), key=lambda kv: -kv[1])
     return ", ".join(f"{name} {100 * sec / total:.1f} %" for name, sec in ranked)
-
-
-# ---------------------------------------------------------------------------
-# the work store
-
-
-def _coords(cfg: dict) -> dict:
-    seeing, defocus, gains = sweep_axes(cfg)
-    return {
-        "seeing": ("seeing", seeing, {"units": "arcsec", "long_name": "seeing FWHM at 0.5 um"}),
-        "defocus": (
-            "defocus",
-            defocus,
-            {"units": "m", "long_name": "defocus distance l in the f/60 beam"},
-        ),
-        "gain": ("gain", gains, {"units": "1", "long_name": "integrator gain"}),
-    }
-
-
-def empty_sweep_dataset(cfg: dict) -> xr.Dataset:
-    """The sweep dataset filled with fill values (NaN / False) and ``done = False``."""
-    seeing, defocus, gains = sweep_axes(cfg)
-    shape = (seeing.size, defocus.size, gains.size)
-    data = {}
-    for name, (units, long_name, dtype) in RESULT_VARIABLES.items():
-        data[name] = (
-            ("seeing", "defocus", "gain"),
-            np.full(shape, FILL[dtype], dtype=dtype),
-            {"units": units, "long_name": long_name},
-        )
-    data["done"] = (
-        ("seeing", "defocus"),
-        np.zeros(shape[:2], dtype=bool),
-        {"units": "1", "long_name": "task (all gains of a seeing and defocus) finished"},
-    )
-    loop = cfg["loop"]
-    return xr.Dataset(
-        data,
-        coords=_coords(cfg),
-        attrs={
-            "title": "curvao Sec. 3 sweep: closed loops over seeing x defocus x gain",
-            "iterations": int(loop["iterations"]),
-            "discard_iterations": int(loop["discard_iterations"]),
-            "magnitude": float(cfg["source"]["magnitude"]),
-            "science_wavelength_m": float(loop["science_wavelength_m"]),
-            "sensing_wavelength_m": float(cfg["wfs"]["wavelength_m"]),
-            "rate_hz": float(loop["rate_hz"]),
-            "divergence_ratio": float(cfg["sweep"]["divergence_ratio"]),
-        },
-    )
-
-
-def _part_attr(seeing_indices: Sequence[int] | None) -> list[int] | None:
-    return None if seeing_indices is None else [int(i) for i in seeing_indices]
-
-
-def open_or_create_work_store(
-    path: Path, cfg: dict, seeing_indices: Sequence[int] | None = None
-) -> np.ndarray:
-    """Open the work store if it belongs to this configuration, else (re)create it.
-
-    Parameters
-    ----------
-    path : Path
-        The work store.
-    cfg : dict
-        Validated configuration.
-    seeing_indices : sequence of int, optional
-        Part of the sweep: only these seeing values (indices into the sweep's seeing axis,
-        ascending). The store then covers these rows only and records them in its
-        ``seeing_indices`` attribute. None: the whole sweep.
-
-    Returns
-    -------
-    ndarray of bool, shape (n_seeing of the store, n_defocus)
-        The ``done`` flags.
-    """
-    import zarr
-    import zarr.errors
-
-    from .store import provenance
-
-    want = stage_hash(cfg, "sweep")
-    part = _part_attr(seeing_indices)
-    if path.exists():
-        try:
-            group = zarr.open_group(str(path), mode="r")
-            attrs = group.attrs.asdict()
-            if attrs.get("stage_hash") == want and attrs.get("seeing_indices") == part:
-                done = np.asarray(group["done"][...])
-                log.info("resuming %s: %d of %d tasks already done", path, done.sum(), done.size)
-                return done
-            log.info("%s belongs to another configuration or part: starting afresh", path)
-        except Exception as err:  # unreadable leftovers: start afresh
-            log.info("%s unreadable (%s): starting afresh", path, err)
-    ds = empty_sweep_dataset(cfg)
-    if part is not None:
-        ds = ds.isel(seeing=part)
-        ds.attrs["seeing_indices"] = part
-    ds.attrs.update(provenance(cfg, "sweep"))
-    n_gain = ds.sizes["gain"]
-    encoding = {name: {"chunks": (1, 1, n_gain)} for name in RESULT_VARIABLES}
-    encoding["done"] = {"chunks": (1, 1)}
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with warnings.catch_warnings():
-        # consolidated metadata is deliberate (the project's one policy), see curvao.store
-        warnings.filterwarnings(
-            "ignore", message="Consolidated metadata", category=zarr.errors.ZarrUserWarning
-        )
-        ds.to_zarr(str(path), mode="w", consolidated=True, encoding=encoding, zarr_format=3)
-    return np.zeros((ds.sizes["seeing"], ds.sizes["defocus"]), dtype=bool)
-
-
-def write_task(path: Path, i: int, j: int, result: dict[str, np.ndarray]) -> None:
-    """Write one task's values into its own chunks, then set its ``done`` flag.
-
-    ``i`` is the row of the store (the seeing index within a part store).
-    """
-    import zarr
-
-    group = zarr.open_group(str(path), mode="r+")
-    for name in RESULT_VARIABLES:
-        group[name][i, j, :] = result[name]
-    group["done"][i, j] = True
 
 
 # ---------------------------------------------------------------------------
@@ -400,21 +286,60 @@ def _check_workers(client, paths: list[str]) -> int:
     return len(replies)
 
 
-def task_order(cfg: dict, todo: list[tuple[int, int]]) -> list[tuple[int, int]]:
-    """Expensive tasks (small defocus: large Fresnel grid) first, for load balance."""
-    _, defocus, _ = sweep_axes(cfg)
-    return sorted(todo, key=lambda ij: (defocus[ij[1]], ij[0]))
+def task_cost(cfg: dict, tasks: Sequence[tuple[int, int, int]]) -> dict[int, int]:
+    """Loop iterations of ``tasks`` (realisation, seeing, defocus) per Fresnel grid [px]."""
+    from .system import fresnel_grids
+
+    _, defocus, gains = sweep_axes(cfg)
+    grids = fresnel_grids(cfg)
+    per_task = int(cfg["loop"]["iterations"]) * gains.size
+    out: dict[int, int] = {}
+    for _, _, j in tasks:
+        n = grids.get(float(defocus[j]), 0)  # 0: not a defocus of the bank (the task fails)
+        out[n] = out.get(n, 0) + per_task
+    return dict(sorted(out.items()))
 
 
-def _check_seeing_indices(cfg: dict, seeing_indices: Sequence[int] | None) -> np.ndarray:
-    n_seeing = sweep_axes(cfg)[0].size
-    if seeing_indices is None:
-        return np.arange(n_seeing)
-    rows = np.asarray([int(i) for i in seeing_indices], dtype=int)
-    if rows.size == 0 or np.any(np.diff(rows) <= 0) or rows[0] < 0 or rows[-1] >= n_seeing:
-        raise ValueError(
-            f"seeing_indices must be ascending indices in 0..{n_seeing - 1}, got {list(rows)}"
+def describe_cost(cfg: dict, tasks: Sequence[tuple[int, int, int]], workers: int) -> str:
+    """One line: the tasks' loop iterations per grid and, where the FFT plans recorded
+    their time per iteration (``results/fft_plans.json``), the FFT floor on ``workers``."""
+    import json
+
+    cost = task_cost(cfg, tasks)
+    parts = ", ".join(f"{n} px: {it / 1e6:.2f} M" for n, it in cost.items())
+    line = f"{len(tasks)} tasks, loop iterations by grid {parts}"
+    plans = Path("results/fft_plans.json")
+    try:
+        recorded = json.loads(plans.read_text())["grids"]
+        timing = {int(g["grid"]): float(g["transform_ms"]) for g in recorded}
+    except (OSError, KeyError, ValueError, TypeError, AttributeError):
+        return line
+    if all(n in timing for n in cost):
+        floor = sum(timing[n] * 1e-3 * it for n, it in cost.items()) / max(workers, 1)
+        line += (
+            f"; FFT floor {floor / 3600:.2f} h on {workers} workers (the loops take about "
+            "1.4-1.8x their FFTs)"
         )
+    return line
+
+
+def task_order(cfg: dict, todo: list[tuple[int, int, int]]) -> list[tuple[int, int, int]]:
+    """Expensive tasks (small defocus: large Fresnel grid) first, for load balance; then
+    by realisation and seeing."""
+    _, defocus, _ = sweep_axes(cfg)
+    return sorted(todo, key=lambda t: (defocus[t[2]], t[0], t[1]))
+
+
+def _check_indices(values: Sequence[int] | None, n: int, what: str) -> list[int]:
+    if values is None:
+        return list(range(n))
+    rows = [int(i) for i in values]
+    if (
+        not rows
+        or any(b <= a for a, b in itertools.pairwise(rows))
+        or not (0 <= rows[0] and rows[-1] < n)
+    ):
+        raise ValueError(f"{what} must be ascending indices in 0..{n - 1}, got {rows}")
     return rows
 
 
@@ -427,6 +352,8 @@ def run_sweep(
     max_tasks: int | None = None,
     report: Callable[[str], None] | None = None,
     seeing_indices: Sequence[int] | None = None,
+    realizations: Sequence[int] | None = None,
+    reference: np.ndarray | None = None,
 ) -> np.ndarray:
     """Run (or resume) the sweep into the work store.
 
@@ -446,13 +373,16 @@ def run_sweep(
         Stop after this many new tasks (used to test resuming).
     report : callable, optional
         Receives progress lines (called in this process, after each task is stored).
-    seeing_indices : sequence of int, optional
-        Run only these seeing values (ascending indices of the sweep's seeing axis) into a
-        part store; see :func:`merge_parts`. None: the whole sweep.
+    seeing_indices, realizations : sequence of int, optional
+        Run only these seeing values and realisations (ascending) into a part store; see
+        :func:`curvao.sweep_store.merge_parts`. None: all of them.
+    reference : ndarray of int, optional
+        Realisation 0's best defocus index per seeing of the store (a part without
+        realisation 0, see :func:`curvao.sweep_store.reference_from_part`).
 
     Returns
     -------
-    ndarray of bool, shape (n_seeing of the store, n_defocus)
+    ndarray of bool, shape (n_real, n_seeing of the store, n_defocus)
         The ``done`` flags at the end.
 
     Raises
@@ -465,73 +395,101 @@ def run_sweep(
     system_path = str(Path(system_path).absolute())
     bank_path = str(Path(bank_path).absolute())
     report = report or log.info
-    rows = _check_seeing_indices(cfg, seeing_indices)
-    done = open_or_create_work_store(work_path, cfg, seeing_indices)
-    row_of = {int(i): k for k, i in enumerate(rows)}
-    todo = task_order(
-        cfg, [(int(rows[k]), int(j)) for k, j in zip(*np.nonzero(~done), strict=True)]
-    )
-    if max_tasks is not None:
-        todo = todo[:max_tasks]
-    total = done.size
+    seeing = sweep_axes(cfg)[0]
+    rows = _check_indices(seeing_indices, seeing.size, "seeing_indices")
+    reals = _check_indices(realizations, rz.count(cfg), "realizations")
+    if 0 not in reals and reference is None:
+        raise ValueError("a part without realisation 0 needs realisation 0's optimum (reference)")
+    half = rz.sweep_window(cfg)
+    open_or_create_work_store(work_path, cfg, rows, reals)
+
+    def plan() -> list[tuple[int, int, int]]:
+        done, strehl = read_state(work_path)
+        return needed_tasks(done, strehl, reals, reference, half)[0]
+
+    todo = task_order(cfg, plan())
+    done, _ = read_state(work_path)
     if not todo:
-        report(f"sweep: {int(done.sum())}/{total} tasks done, nothing to run")
+        report(f"sweep: {int(done.sum())} tasks done, nothing to run")
         return done
     from dask.distributed import as_completed
 
     address = scheduler_address(cfg)
     client, cluster = make_client(n_workers, address)
+    h = config_hash({"parts": [part_hash(cfg, r) for r in reals]})
+    submitted: set[tuple[int, int, int]] = set()
+    budget = [len(todo) + 10**9 if max_tasks is None else int(max_tasks)]
+
+    def submit(tasks):
+        futures = []
+        for a, i, j in tasks:
+            if (a, i, j) in submitted or budget[0] <= 0:
+                continue
+            submitted.add((a, i, j))
+            budget[0] -= 1
+            futures.append(
+                client.submit(
+                    worker_task,
+                    system_path,
+                    bank_path,
+                    cfg,
+                    reals[a],
+                    rows[i],
+                    j,
+                    key=f"curvao-sweep-{reals[a]}-{rows[i]}-{j}-{h}",
+                    pure=False,
+                )
+            )
+        return futures
+
     try:
         if address:
             workers = _check_workers(client, [system_path, bank_path])
             where = f"{workers} workers of the cluster at {address} (now)"
         else:
+            workers = n_workers
             where = f"{n_workers} local workers"
-        report(f"sweep: {int(done.sum())}/{total} tasks done, {len(todo)} to run on {where}")
-        h = stage_hash(cfg, "sweep")
-        futures = [
-            client.submit(
-                worker_task,
-                system_path,
-                bank_path,
-                cfg,
-                i,
-                j,
-                key=f"curvao-sweep-{i}-{j}-{h}",
-                pure=False,
-            )
-            for i, j in todo
-        ]
+        report(
+            f"sweep: {int(done.sum())} tasks done, {len(todo)} ready to run on {where}"
+            + ("" if reals == [0] else " (more are planned as realisation 0's rows finish)")
+        )
+        report(f"sweep: estimated cost: {describe_cost(cfg, todo, workers)}")
+        row_of_r = {r: a for a, r in enumerate(reals)}
+        row_of_i = {i: k for k, i in enumerate(rows)}
+        pending = as_completed(submit(todo))
         t0 = time.perf_counter()
         finished = 0
         task_s = fft_s = 0.0
         stage_s: dict[str, float] = {}
         failed: list[str] = []
-        for fut in as_completed(futures):
+        elapsed = 0.0
+        for fut in pending:
             try:
                 # a result lost with its worker after completion ("lost") is recomputed by
                 # the scheduler; result() waits for that
-                i, j, result, seconds, fft_seconds, stages = fut.result()
+                r, i, j, result, seconds, fft_seconds, stages = fut.result()
             except Exception as err:  # the task's own error, KilledWorker, CancelledError
                 why = f"{type(err).__name__}: {err}"
                 failed.append(f"{fut.key}: {why}")
                 report(f"sweep: task {fut.key} failed ({why})")
                 continue
-            write_task(work_path, row_of[i], j, result)
-            done[row_of[i], j] = True
+            write_task(work_path, row_of_r[r], row_of_i[i], j, result)
             fut.release()
             finished += 1
             task_s += seconds
             fft_s += fft_seconds
             for name, sec in stages.items():
                 stage_s[name] = stage_s.get(name, 0.0) + sec
+            if not failed:
+                for new in submit(task_order(cfg, plan())):
+                    pending.add(new)
             elapsed = time.perf_counter() - t0
-            left = len(todo) - finished - len(failed)
-            eta = elapsed / finished * left
+            left = pending.count()
+            eta = elapsed / finished * left / max(workers, 1) * min(workers, max(left, 1))
             report(
-                f"sweep: task seeing[{i}] defocus[{j}] in {seconds:.1f} s "
-                f"({seconds / fft_seconds:.2f}x its FFTs alone); "
-                f"{int(done.sum())}/{total} done, elapsed {elapsed:.0f} s, eta {eta:.0f} s"
+                f"sweep: task realization[{r}] seeing[{i}] defocus[{j}] in {seconds:.1f} s "
+                f"({seconds / fft_seconds:.2f}x its FFTs alone); {finished} done here, "
+                f"{left} queued, elapsed {elapsed:.0f} s, eta {eta:.0f} s for those queued"
             )
         if finished:
             report(
@@ -549,98 +507,18 @@ def run_sweep(
             f"{len(failed)} sweep tasks failed (the {finished} others are stored in "
             f"{work_path}; rerun to resume):\n  " + "\n  ".join(failed)
         )
-    return done
+    return read_state(work_path)[0]
 
 
-def finalize(work_path: str | Path, out_path: str | Path, cfg: dict) -> xr.Dataset:
-    """Copy a complete work store into the final sweep store (atomic) and return it.
-
-    A part work store (see ``seeing_indices`` of :func:`run_sweep`) gives a part store.
-    """
-    from .store import open_store, provenance, write_store
-
-    ds = xr.open_zarr(str(work_path), consolidated=False).load()
-    if not bool(ds["done"].all()):
-        missing = int((~ds["done"]).sum())
-        raise RuntimeError(f"{work_path}: {missing} sweep tasks are not done; rerun to resume")
-    ds.attrs.update(provenance(cfg, "sweep"))
-    write_store(ds, out_path)
-    return open_store(out_path)
-
-
-# ---------------------------------------------------------------------------
-# parts: the sweep split by seeing (Snakemake, sweep.split = seeing)
-
-
-def part_labels(cfg: dict) -> list[str]:
-    """File-name labels of the per-seeing parts: zero-padded seeing indices ("00", "01" ...)."""
-    n_seeing = sweep_axes(cfg)[0].size
-    width = max(2, len(str(n_seeing - 1)))
-    return [f"{i:0{width}d}" for i in range(n_seeing)]
-
-
-def merge_parts(part_paths: Sequence[str | Path], out_path: str | Path, cfg: dict) -> xr.Dataset:
-    """Combine finished part stores into the sweep store a single run writes.
-
-    Each part must come from this configuration's sweep (same ``stage_hash``), be complete
-    and cover its ``seeing_indices``; together the parts must cover every seeing value once.
-    The values are copied unchanged into a work store of the whole sweep, which is then
-    finalized as an unsplit run is (:func:`finalize`), so the result equals that run's
-    store bit for bit; the provenance attributes record the configuration and time of the
-    merge.
-
-    Parameters
-    ----------
-    part_paths : sequence of path
-        Part stores (any order).
-    out_path : path
-        The sweep store to write (atomically).
-    cfg : dict
-        Validated configuration.
-
-    Returns
-    -------
-    xarray.Dataset
-        The merged store, opened lazily.
-    """
-    from .store import open_store
-
-    seeing, defocus, gains = sweep_axes(cfg)
-    want = stage_hash(cfg, "sweep")
-    owner: dict[int, str] = {}
-    parts = []
-    for path in part_paths:
-        ds = open_store(path)
-        rows = ds.attrs.get("seeing_indices")
-        if ds.attrs.get("stage") != "sweep" or ds.attrs.get("stage_hash") != want:
-            raise ValueError(f"{path}: not a part of this configuration's sweep")
-        if rows is None:
-            raise ValueError(f"{path}: a whole sweep store, not a part (no seeing_indices)")
-        if not bool(ds["done"].all()):
-            raise ValueError(f"{path}: part store with unfinished tasks")
-        if not (
-            np.array_equal(ds["seeing"].values, seeing[rows])
-            and np.array_equal(ds["defocus"].values, defocus)
-            and np.array_equal(ds["gain"].values, gains)
-        ):
-            raise ValueError(f"{path}: coordinates differ from the configured sweep axes")
-        for i in rows:
-            if i in owner:
-                raise ValueError(f"seeing[{i}] is in both {owner[i]} and {path}")
-            owner[int(i)] = str(path)
-        parts.append((rows, ds))
-    missing = sorted(set(range(seeing.size)) - set(owner))
-    if missing:
-        raise ValueError(f"no part store holds seeing indices {missing}")
-    out_path = Path(out_path)
-    out_path.parent.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(prefix=f".{out_path.name}.merge-", dir=out_path.parent) as d:
-        work = Path(d) / "sweep.zarr"
-        open_or_create_work_store(work, cfg)
-        for rows, ds in parts:
-            values = {name: ds[name].values for name in RESULT_VARIABLES}
-            for k, i in enumerate(rows):
-                for j in range(defocus.size):
-                    write_task(work, int(i), j, {n: v[k, j] for n, v in values.items()})
-            ds.close()
-        return finalize(work, out_path, cfg)
+__all__ = [
+    "finalize",
+    "loop_summary",
+    "merge_parts",
+    "open_or_create_work_store",
+    "part_labels",
+    "run_sweep",
+    "run_task",
+    "scheduler_address",
+    "stage_shares",
+    "worker_task",
+]

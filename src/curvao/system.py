@@ -8,6 +8,7 @@ bimorph influence functions and the normalised phase screen.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -18,6 +19,7 @@ from . import dm, turbulence
 from .backend import array_module
 from .config import defocus_values
 from .pupil import make_annular_pupil, make_subaperture_map
+from .realizations import stream_key
 from .wfs import CurvatureSensor, make_curvature_sensor, sensor_grid_size
 
 
@@ -57,6 +59,51 @@ def fresnel_grids(cfg: dict) -> dict[float, int]:
         )
         for d in defocus_values(cfg)
     }
+
+
+def sec3_screen(cfg: dict, realization: int, dx: float) -> np.ndarray:
+    """The generated Sec. 3 phase screen of one realisation [rad for r0 = 1 pixel].
+
+    Drawn from ``rng(stream_key([seed, 0], realization))`` (:mod:`curvao.realizations`),
+    ``atmosphere.screen_pixels`` (rows, columns), with the configured subharmonics and
+    outer scale. Realisation 0 is the screen of ``results/system.zarr``. A configured
+    ``atmosphere.screen_file`` is one screen only, so it has no other realisations.
+
+    Parameters
+    ----------
+    cfg : dict
+        Validated configuration.
+    realization : int
+        Realisation number (>= 0).
+    dx : float
+        Pupil pixel size [m] (for the outer scale in pixels).
+    """
+    atm = cfg["atmosphere"]
+    if atm.get("screen_file") and int(realization) > 0:
+        raise ValueError(
+            "atmosphere.screen_file gives one screen only: realisations > 0 need generated "
+            "screens (set realizations.count to 1, or screen_file to null)"
+        )
+    shape = (int(atm["screen_pixels"][0]), int(atm["screen_pixels"][1]))
+    rng = np.random.default_rng(stream_key([int(cfg["seed"]), 0], realization))
+    l0 = atm.get("outer_scale_m")
+    return turbulence.make_phase_screen(
+        shape,
+        rng,
+        subharmonics=int(atm["subharmonics"]),
+        outer_scale_px=None if l0 is None else float(l0) / dx,
+    )
+
+
+def for_realization(system: System, realization: int) -> System:
+    """``system`` with the Sec. 3 screen of ``realization`` (:func:`sec3_screen`).
+
+    Realisation 0 is ``system`` itself (the stored screen of ``results/system.zarr``).
+    """
+    if int(realization) == 0:
+        return system
+    screen = sec3_screen(system.cfg, int(realization), system.dx)
+    return dataclasses.replace(system, screen=screen.astype(np.float32))
 
 
 def _attrs(units: str, long_name: str, **extra) -> dict:
@@ -109,14 +156,7 @@ def make_system_dataset(cfg: dict) -> xr.Dataset:
         screen = turbulence.load_screen(atm["screen_file"], shape)
         screen_source = f"file {atm['screen_file']}"
     else:
-        rng = np.random.default_rng([int(cfg["seed"]), 0])
-        l0 = atm.get("outer_scale_m")
-        screen = turbulence.make_phase_screen(
-            shape,
-            rng,
-            subharmonics=int(atm["subharmonics"]),
-            outer_scale_px=None if l0 is None else float(l0) / dx,
-        )
+        screen = sec3_screen(cfg, 0, dx)
         screen_source = "generated (FFT + subharmonics)"
 
     c_if = (np.arange(n_if) - n_if // 2) * dx

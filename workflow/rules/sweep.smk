@@ -1,47 +1,66 @@
-# Stage 3: the Sec. 3 sweep, one closed loop per (seeing, defocus, gain), as dask tasks.
-# Progress is kept in results/work/ (not a Snakemake output, so it survives an interrupted
-# run); rerunning resumes from it. Finished stores are copied atomically.
+# Stage 3: the Sec. 3 sweep, one closed loop per (realisation, seeing, defocus, gain), as
+# dask tasks. Progress is kept in results/work/ (not a Snakemake output, so it survives an
+# interrupted run); rerunning resumes from it. Finished stores are copied atomically.
 #
 # sweep.split: none   rule sweep: one job runs every task (on a LocalCluster with the job's
 #                     threads, or on the dask cluster of sweep.scheduler_address).
-# sweep.split: seeing rule sweep_seeing: one job per seeing value (wildcard `seeing`, the
-#                     zero-padded index into the seeing axis) writes results/sweep/
-#                     seeing_<i>.zarr; rule sweep_merge combines them into results/sweep.zarr,
-#                     bit for bit the store of the unsplit run. For batch clusters
-#                     (profiles/slurm), where each job is one allocation.
+# sweep.split: seeing rule sweep_part: one job per realisation and seeing value (wildcards
+#                     `realization`, and `seeing`, the zero-padded index into the seeing
+#                     axis) writes results/sweep/realization_<r>/seeing_<i>.zarr; a part of
+#                     realisation r > 0 starts from realisation 0's part of the same seeing
+#                     (its defocus window). Rule sweep_merge combines them into
+#                     results/sweep.zarr, bit for bit the store of the unsplit run. For batch
+#                     clusters (profiles/slurm), where each job is one allocation, and for
+#                     runs longer than a sitting: each finished part is kept on its own.
 
-from curvao.sweep import part_labels
+from curvao.realizations import count as realization_count
+from curvao.sweep_store import part_hash, part_labels, store_hash
 
 SWEEP_PARTS = part_labels(config)
+SWEEP_REALIZATIONS = [str(r) for r in range(realization_count(config))]
+
+
+def sweep_reference(wildcards):
+    """Realisation 0's part of the same seeing (realisations > 0 plan their window on it)."""
+    if int(wildcards.realization) == 0:
+        return []
+    return f"results/sweep/realization_0/seeing_{wildcards.seeing}.zarr"
 
 
 if config["sweep"].get("split", "none") == "seeing":
 
-    rule sweep_seeing:
+    rule sweep_part:
         input:
             system="results/system.zarr",
             bank="results/bank.zarr",
+            reference=sweep_reference,
         output:
-            directory("results/sweep/seeing_{seeing}.zarr"),
+            directory("results/sweep/realization_{realization}/seeing_{seeing}.zarr"),
         params:
-            config_hash=HASH["sweep"],
-            work="results/work/sweep/seeing_{seeing}.zarr",
+            config_hash=lambda wildcards: part_hash(config, int(wildcards.realization)),
+            work="results/work/sweep/realization_{realization}/seeing_{seeing}.zarr",
             seeing_index=lambda wildcards: int(wildcards.seeing),
+            realization=lambda wildcards: int(wildcards.realization),
         wildcard_constraints:
             seeing="|".join(SWEEP_PARTS),
+            realization="|".join(SWEEP_REALIZATIONS),
         log:
-            "logs/sweep/seeing_{seeing}.log",
+            "logs/sweep/realization_{realization}/seeing_{seeing}.log",
         threads: workflow.cores
         script:
             "../scripts/run_sweep.py"
 
     rule sweep_merge:
         input:
-            expand("results/sweep/seeing_{seeing}.zarr", seeing=SWEEP_PARTS),
+            expand(
+                "results/sweep/realization_{realization}/seeing_{seeing}.zarr",
+                realization=SWEEP_REALIZATIONS,
+                seeing=SWEEP_PARTS,
+            ),
         output:
             directory("results/sweep.zarr"),
         params:
-            config_hash=HASH["sweep"],
+            config_hash=store_hash(config),
         log:
             "logs/sweep.log",
         threads: 1
@@ -57,9 +76,10 @@ else:
         output:
             directory("results/sweep.zarr"),
         params:
-            config_hash=HASH["sweep"],
+            config_hash=store_hash(config),
             work="results/work/sweep.zarr",
             seeing_index=None,
+            realization=None,
         log:
             "logs/sweep.log",
         threads: workflow.cores

@@ -1,5 +1,5 @@
-"""Snakemake script of rules ``sweep`` and ``sweep_seeing``: run or resume the Sec. 3 sweep
-(the whole grid, or the part of one seeing value), then store it."""
+"""Snakemake script of rules ``sweep`` and ``sweep_part``: run or resume the Sec. 3 sweep
+(the whole of it, or the part of one realisation and seeing value), then store it."""
 
 if __name__ == "__main__":
     smk = snakemake  # noqa: F821 (injected by Snakemake)
@@ -8,16 +8,28 @@ if __name__ == "__main__":
     # one BLAS thread per dask worker (LocalCluster workers inherit the environment)
     log = prepare(smk, threads=1, echo=True)
 
+    import numpy as np
+
     from curvao import sweep
+    from curvao.sweep_store import reference_from_part
 
     index = smk.params.seeing_index
+    realization = smk.params.realization
+    part = index is not None
+    reference = None
+    if part and int(realization) > 0:
+        best = reference_from_part(smk.input.reference, smk.config, int(index))
+        reference = np.array([best])
+        log.info("realisation 0's best defocus at this seeing: index %d", best)
     sweep.run_sweep(
         smk.input.system,
         smk.input.bank,
         smk.config,
         smk.params.work,
         n_workers=smk.threads,
-        seeing_indices=None if index is None else [int(index)],
+        seeing_indices=[int(index)] if part else None,
+        realizations=[int(realization)] if part else None,
+        reference=reference,
     )
-    sweep.finalize(smk.params.work, smk.output[0], smk.config)
+    sweep.finalize(smk.params.work, smk.output[0], smk.config, reference=reference, part=part)
     log.info("wrote %s", smk.output[0])
