@@ -61,11 +61,14 @@ def provenance(cfg: dict, stage: str = "all") -> dict:
         UTC time of the call), ``stage`` and ``stage_hash`` (hash of the configuration
         sections the stage depends on, :func:`curvao.config.stage_hash`); and
         ``fft_backend`` (str, :func:`curvao.fft.describe`: results agree across back ends
-        only to float32 rounding), which older stores may lack.
+        only to float32 rounding), ``git_commit``, ``package_tree`` and ``cpu_model``
+        (:func:`curvao.origin.source_identity`), which older stores may lack.
     """
     from .fft import describe
+    from .origin import source_identity
 
     return {
+        **source_identity(),
         "curvao_version": curvao.__version__,
         "config_hash": config_hash(cfg),
         "seed": int(cfg["seed"]),

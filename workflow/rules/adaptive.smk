@@ -41,6 +41,8 @@ rule k3:
         fits="results/fits.zarr",
     output:
         directory("results/k3.zarr"),
+    benchmark:
+        "logs/benchmarks/k3.tsv"
     params:
         config_hash=HASH["k3"],
     log:
@@ -59,6 +61,8 @@ rule adaptive:
         seeing_files=adaptive_seeing_files,
     output:
         directory("results/adaptive.zarr"),
+    benchmark:
+        "logs/benchmarks/adaptive.tsv"
     params:
         config_hash=HASH["adaptive"],
     log:
@@ -78,6 +82,8 @@ rule fig3:
             category="Section 4",
         ),
         pdf="results/figures/fig3.pdf",
+    benchmark:
+        "logs/benchmarks/figures/fig3.tsv"
     params:
         figure=3,
     log:
@@ -97,6 +103,8 @@ rule fig4:
             category="Section 4",
         ),
         pdf="results/figures/fig4.pdf",
+    benchmark:
+        "logs/benchmarks/figures/fig4.tsv"
     params:
         figure=4,
     log:
@@ -116,6 +124,8 @@ rule fig5:
             category="Section 4",
         ),
         pdf="results/figures/fig5.pdf",
+    benchmark:
+        "logs/benchmarks/figures/fig5.tsv"
     params:
         figure=5,
     log:
@@ -135,6 +145,8 @@ rule fig6:
             category="Section 4",
         ),
         pdf="results/figures/fig6.pdf",
+    benchmark:
+        "logs/benchmarks/figures/fig6.tsv"
     params:
         figure=6,
     log:

@@ -12,6 +12,8 @@ rule bank_entry:
         plans=ancient("results/fft_plans.json"),
     output:
         directory("results/bank/defocus_{defocus}.zarr"),
+    benchmark:
+        "logs/benchmarks/bank/defocus_{defocus}.tsv"
     params:
         config_hash=HASH["calibration"],
     log:
@@ -26,6 +28,8 @@ rule bank:
         expand("results/bank/defocus_{defocus}.zarr", defocus=DEFOCUS_LABELS),
     output:
         directory("results/bank.zarr"),
+    benchmark:
+        "logs/benchmarks/bank.tsv"
     params:
         config_hash=HASH["bank"],
     log:

@@ -10,6 +10,8 @@ rule fft_plans:
         system="results/system.zarr",
     output:
         "results/fft_plans.json",
+    benchmark:
+        "logs/benchmarks/fft_plans.tsv"
     params:
         grids=FRESNEL_GRIDS,
     log:

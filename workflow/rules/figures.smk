@@ -12,6 +12,8 @@ rule fig2:
             category="Section 3",
         ),
         pdf="results/figures/fig2.pdf",
+    benchmark:
+        "logs/benchmarks/figures/fig2.tsv"
     log:
         "logs/figures/fig2.log",
     threads: 1

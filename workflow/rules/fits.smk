@@ -8,6 +8,8 @@ rule fits:
         longexposure="results/longexposure.zarr",
     output:
         directory("results/fits.zarr"),
+    benchmark:
+        "logs/benchmarks/fits.tsv"
     params:
         config_hash=HASH["fits"],
     log:

@@ -7,6 +7,8 @@ rule longexposure:
         system="results/system.zarr",
     output:
         directory("results/longexposure.zarr"),
+    benchmark:
+        "logs/benchmarks/longexposure.tsv"
     params:
         config_hash=HASH["longexposure"],
     log:

@@ -36,6 +36,8 @@ if config["sweep"].get("split", "none") == "seeing":
             reference=sweep_reference,
         output:
             directory("results/sweep/realization_{realization}/seeing_{seeing}.zarr"),
+        benchmark:
+            "logs/benchmarks/sweep/realization_{realization}/seeing_{seeing}.tsv"
         params:
             config_hash=lambda wildcards: part_hash(config, int(wildcards.realization)),
             work="results/work/sweep/realization_{realization}/seeing_{seeing}.zarr",
@@ -59,6 +61,8 @@ if config["sweep"].get("split", "none") == "seeing":
             ),
         output:
             directory("results/sweep.zarr"),
+        benchmark:
+            "logs/benchmarks/sweep.tsv"
         params:
             config_hash=store_hash(config),
         log:
@@ -75,6 +79,8 @@ else:
             bank="results/bank.zarr",
         output:
             directory("results/sweep.zarr"),
+        benchmark:
+            "logs/benchmarks/sweep.tsv"
         params:
             config_hash=store_hash(config),
             work="results/work/sweep.zarr",

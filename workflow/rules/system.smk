@@ -4,6 +4,8 @@
 rule system:
     output:
         directory("results/system.zarr"),
+    benchmark:
+        "logs/benchmarks/system.tsv"
     params:
         config_hash=HASH["system"],
     log:
