@@ -161,9 +161,10 @@ def restore(dest: Path, workdir: Path) -> list[str]:
     return restored
 
 
-def check_one_physics(dest: Path, expected: str | None = None) -> str:
+def check_one_physics(dest: Path, expected: str | None = None, allow_modified: bool = False) -> str:
     """The one ``package_tree`` of every archived store; raise if there are several, if
-    any is unknown or modified, or if it differs from ``expected`` (the running code's).
+    any is unknown or (unless ``allow_modified``, for trying the tool out) made by
+    uncommitted code, or if it differs from ``expected`` (the running code's).
 
     Raises
     ------
@@ -175,7 +176,11 @@ def check_one_physics(dest: Path, expected: str | None = None) -> str:
         trees.setdefault(str(entry.get("package_tree")), []).append(key)
     if expected is not None:
         trees.setdefault(expected, [])
-    bad = [t for t in trees if t in ("None", "unknown") or t.endswith("+modified")]
+    bad = [
+        t
+        for t in trees
+        if t in ("None", "unknown") or (t.endswith("+modified") and not allow_modified)
+    ]
     if len(trees) > 1 or bad:
         lines = [
             f"  {tree}: {', '.join(keys) or '(the running code)'}" for tree, keys in trees.items()
@@ -188,7 +193,7 @@ def check_one_physics(dest: Path, expected: str | None = None) -> str:
     return next(iter(trees), expected or "unknown")
 
 
-def write_manifest(dest: Path, cfg: dict, workdir: Path) -> dict:
+def write_manifest(dest: Path, cfg: dict, workdir: Path, allow_modified: bool = False) -> dict:
     """``dest/manifest.json``: what was run, by which code, on which machines, how long.
 
     Keys: ``git_commits`` and ``package_tree`` (one, :func:`check_one_physics`),
@@ -197,7 +202,7 @@ def write_manifest(dest: Path, cfg: dict, workdir: Path) -> dict:
     archived parts from the ledger), ``total_wall_s``, ``written_utc`` and ``open_with``.
     """
     ledger = _read_ledger(dest)
-    tree = check_one_physics(dest)
+    tree = check_one_physics(dest, allow_modified=allow_modified)
     walls: dict[str, float | None] = {}
     bench_dir = workdir / "logs" / "benchmarks"
     if bench_dir.exists():
@@ -249,7 +254,12 @@ def _git_commit(dest: Path, message: str) -> None:
 
 
 def run(
-    dest: Path, workdir: Path, cores: int = 2, commit: bool = False, until: str = "all"
+    dest: Path,
+    workdir: Path,
+    cores: int = 2,
+    commit: bool = False,
+    until: str = "all",
+    allow_modified: bool = False,
 ) -> None:
     """Run (or resume) the reproduction of ``dest/config.yaml`` in ``workdir``.
 
@@ -265,6 +275,8 @@ def run(
         Commit ``dest`` (``git commit -- dest``) after every archived part and store.
     until : {"all", "sweep"}
         Stop after the sweep's parts, or run every stage and publish.
+    allow_modified : bool
+        Run uncommitted code (to try the tool out; such a run cannot be published).
     """
     dest, workdir = Path(dest).absolute(), Path(workdir).absolute()
     configfile = dest / "config.yaml"
@@ -272,7 +284,7 @@ def run(
     if cfg["sweep"].get("split") != "seeing":
         raise ValueError(f"{configfile}: a kept run needs sweep.split: seeing")
     identity = source_identity()
-    check_one_physics(dest, identity["package_tree"])
+    check_one_physics(dest, identity["package_tree"], allow_modified)
     os.environ["CURVAO_FFTW_WISDOM"] = str(dest / "fftw-wisdom.json")
     workdir.mkdir(parents=True, exist_ok=True)
     _snakemake(workdir, configfile, ["results/bank.zarr"], cores)
@@ -294,7 +306,7 @@ def run(
         (dest / "figures").mkdir(exist_ok=True)
         for png in figures.glob("*.png"):
             shutil.copy2(png, dest / "figures" / png.name)
-    write_manifest(dest, cfg, workdir)
+    write_manifest(dest, cfg, workdir, allow_modified)
     if commit:
         _git_commit(dest, "published run: final stores, figures and manifest")
 
@@ -309,8 +321,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--cores", type=int, default=2)
     parser.add_argument("--commit", action="store_true", help="git commit dest after each part")
     parser.add_argument("--until", choices=("all", "sweep"), default="all")
+    parser.add_argument(
+        "--allow-modified", action="store_true", help="run uncommitted code (not publishable)"
+    )
     args = parser.parse_args(argv)
-    run(args.dest, args.workdir, args.cores, args.commit, args.until)
+    run(args.dest, args.workdir, args.cores, args.commit, args.until, args.allow_modified)
     return 0
 
 

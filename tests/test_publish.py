@@ -1,0 +1,113 @@
+"""A run kept part by part in a run directory: archive, resume on a fresh working directory,
+the one-physics check, the manifest, and the replay of published loops."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from curvao import publish
+from curvao.replay import replay_sweep, verify
+from curvao.store import open_store, write_store
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _ledger(dest: Path, entries: dict) -> None:
+    dest.mkdir(parents=True, exist_ok=True)
+    (dest / "ledger.json").write_text(json.dumps(entries))
+
+
+def test_one_physics_refuses_mixed_or_uncommitted_trees(tmp_path):
+    one = {"package_tree": "a" * 40, "git_commit": "1"}
+    _ledger(tmp_path, {"parts/sweep/x.zarr": one, "parts/sweep/y.zarr": {**one, "git_commit": "2"}})
+    # two commits with one package tree: one physics
+    assert publish.check_one_physics(tmp_path, "a" * 40) == "a" * 40
+    with pytest.raises(ValueError, match="more than one package tree") as info:
+        publish.check_one_physics(tmp_path, "b" * 40)
+    assert "(the running code)" in str(info.value)
+    _ledger(tmp_path, {"parts/sweep/x.zarr": one, "parts/sweep/y.zarr": {"package_tree": "c"}})
+    with pytest.raises(ValueError, match=r"parts/sweep/y\.zarr"):
+        publish.check_one_physics(tmp_path)
+    modified = {"package_tree": "a" * 40 + "+modified"}
+    _ledger(tmp_path, {"parts/sweep/x.zarr": modified})
+    with pytest.raises(ValueError, match="uncommitted"):
+        publish.check_one_physics(tmp_path)
+    assert publish.check_one_physics(tmp_path, allow_modified=True).endswith("+modified")
+
+
+@pytest.fixture(scope="module")
+def kept_run(tmp_path_factory):
+    """The test configuration's sweep run into a run directory, part by part."""
+    root = tmp_path_factory.mktemp("kept")
+    cfg = yaml.safe_load((REPO / "config" / "test.yaml").read_text())
+    cfg["sweep"]["split"] = "seeing"
+    dest = root / "dest"
+    dest.mkdir()
+    (dest / "config.yaml").write_text(yaml.safe_dump(cfg))
+    publish.run(dest, root / "work1", until="sweep", allow_modified=True)
+    return root, dest
+
+
+@pytest.mark.slow
+def test_parts_are_archived_and_a_fresh_workdir_resumes_from_them(kept_run):
+    root, dest = kept_run
+    from curvao.config import load_config
+
+    cfg = load_config(REPO / "config" / "config.yaml", dest / "config.yaml")
+    targets = publish.part_targets(cfg)
+    ledger = json.loads((dest / "ledger.json").read_text())
+    assert sorted(ledger) == sorted(
+        str(Path("parts") / Path(t).relative_to("results")) for t in targets
+    )
+    for entry in ledger.values():
+        assert entry["wall_s"] > 0 and entry["cpu_model"] and entry["git_commit"]
+    assert (dest / "fftw-wisdom.json").is_file()
+    # a fresh working directory (as on another machine): the parts come from the archive
+    publish.run(dest, root / "work2", until="sweep", allow_modified=True)
+    for target in targets:
+        assert (root / "work2" / target).is_dir()
+        # no part job ran: no benchmark or log of it in the new working directory
+        rel = Path(target).relative_to("results").with_suffix(".tsv")
+        assert not (root / "work2" / "logs" / "benchmarks" / rel).exists()
+    assert json.loads((dest / "ledger.json").read_text()) == ledger
+
+
+@pytest.mark.slow
+def test_replay_reproduces_published_loops_and_catches_an_altered_value(kept_run, tmp_path):
+    root, dest = kept_run
+    from curvao.config import load_config
+    from curvao.sweep_store import merge_parts
+
+    cfg = load_config(REPO / "config" / "config.yaml", dest / "config.yaml")
+    parts = [dest / "parts" / Path(t).relative_to("results") for t in publish.part_targets(cfg)]
+    run_dir = tmp_path / "published"
+    run_dir.mkdir()
+    shutil.copy2(dest / "config.yaml", run_dir / "config.yaml")
+    shutil.copy2(dest / "fftw-wisdom.json", run_dir / "fftw-wisdom.json")
+    sweep = merge_parts(parts, run_dir / "sweep.zarr", cfg).load()
+    loops, _ = replay_sweep(run_dir, tasks=2, gains_per_task=4, seed=3, sweep=sweep)
+    assert len(loops) == 2 * min(4, sweep.sizes["gain"])
+    # the same code on the same machine: every loop bit for bit
+    assert "bit for bit" in verify(loops, exact=True)
+    # one published value altered by one part in 10^4: the replay fails, naming the loop
+    first = loops[0]
+    altered = sweep.copy(deep=True)
+    a = list(altered["realization"].values).index(first.realization)
+    i = int(np.argmin(np.abs(altered["seeing"].values - first.seeing)))
+    j = int(np.argmin(np.abs(altered["defocus"].values - first.defocus)))
+    k = int(np.argmin(np.abs(altered["gain"].values - first.gain)))
+    altered["strehl"].values[a, i, j, k] *= 1 + 1e-4
+    write_store(altered, tmp_path / "altered.zarr")
+    again, _ = replay_sweep(
+        run_dir, tasks=2, gains_per_task=4, seed=3, sweep=open_store(tmp_path / "altered.zarr")
+    )
+    with pytest.raises(AssertionError, match=r"1 of \d+ replayed loops differ"):
+        verify(again, exact=True)
+    # an alteration below the cross-machine tolerance passes only the tolerant check
+    verify(again, exact=False)
