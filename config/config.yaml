@@ -67,7 +67,10 @@ sweep:                         # Sec. 3: every (seeing, defocus, gain) is one cl
   seeing_arcsec: {start: 0.2, stop: 1.4, num: 22}  # Sec. 3: 22 seeing values between 0.2" and 1.4" (at 0.5 um)
   defocus_m: {start: 0.1, stop: 1.8, step: 0.1}    # Sec. 3: l = 0.1 .. 1.8 m (each must be a bank value)
   gain: {start: 0.1, stop: 1.0, step: 0.1}         # Sec. 3 / Table 1: g = 0.1 .. 1.0
-  scheduler_address: null      # null: a LocalCluster with the rule's threads; or "tcp://host:8786"
+  scheduler_address: null      # null: a LocalCluster on 127.0.0.1 with the rule's threads; or a running
+                               #   scheduler, "tls://host:8786" (README: Running on a cluster)
+  security: null               # TLS for a tls:// scheduler: {ca_file, cert_file, key_file} (PEM files);
+                               #   null: dask's own settings (DASK_DISTRIBUTED__COMM__TLS__*), if any
   split: none                  # Snakemake jobs of the sweep: none = one job; seeing = one job per
                                #   seeing value plus a merge job (batch clusters); same store either way
   divergence_ratio: 1.0        # flag a loop as diverged when its final residual rms exceeds the

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 import xarray as xr
 
+from curvao.cluster import scheduler_address
 from curvao.config import load_config, sweep_axes
 from curvao.stages import STAGES
 from curvao.sweep import (
@@ -16,7 +17,6 @@ from curvao.sweep import (
     loop_summary,
     open_or_create_work_store,
     run_sweep,
-    scheduler_address,
     stage_shares,
 )
 from paper_system import write_system_and_bank

@@ -404,6 +404,13 @@ def _cross_checks(cfg: Mapping) -> None:
             )
         if gains.max() > 2:
             raise _not_allowed("sweep.gain.stop", float(gains.max()), "<= 2")
+        for key, value in (cfg["sweep"].get("security") or {}).items():
+            path = Path(value).expanduser()
+            if not path.is_file():
+                raise ConfigError(
+                    f"config key 'sweep.security.{key}': {value!r} is not a file (looked for "
+                    f"{path.absolute()}; a relative path is from the working directory)"
+                )
     for value in values:
         if abs(parse_defocus_label(defocus_label(value)) - value) > 1e-9:
             raise ConfigError(
@@ -493,7 +500,12 @@ STAGE_SECTIONS: dict[str, tuple[str, ...]] = {
 
 
 #: Keys that never change a product (where to compute, defaults of other commands).
-HASH_IGNORED: tuple[str, ...] = ("sweep.scheduler_address", "sweep.split", "loop.gain")
+HASH_IGNORED: tuple[str, ...] = (
+    "sweep.scheduler_address",
+    "sweep.security",
+    "sweep.split",
+    "loop.gain",
+)
 
 
 def stage_hash(cfg: Mapping, stage: str) -> str:

@@ -78,7 +78,7 @@ import xarray as xr
 from . import dm, imaging, seeing, turbulence
 from .adaptive import DefocusController, eq5_abscissa, snap, windowed_mean
 from .bank import select_defocus
-from .cluster import make_client
+from .cluster import make_client, scheduler_settings
 from .config import ConfigError, config_hash, defocus_values
 from .fits import eq4_abscissa, fit_through_origin, require
 from .loop import LoopResult, run_closed_loop
@@ -1230,14 +1230,17 @@ def _run_tasks(
     fn: Callable,
     tasks: Sequence[tuple],
     n_workers: int,
-    address: str | None,
+    scheduler: tuple,
     report: Callable[[str], None],
     label: Callable[[tuple], str],
 ) -> list:
-    """Run ``fn(*args)`` for every task; in this process when one worker and no scheduler."""
+    """Run ``fn(*args)`` for every task; in this process when one worker and no scheduler.
+
+    ``scheduler``: address and security (:func:`curvao.cluster.scheduler_settings`).
+    """
     results = []
     t0 = time.perf_counter()
-    address = address or os.environ.get("DASK_SCHEDULER_ADDRESS")
+    address, security = scheduler
     if n_workers <= 1 and not address:
         for k, args in enumerate(tasks, start=1):
             out = fn(*args)
@@ -1249,7 +1252,7 @@ def _run_tasks(
         return results
     from dask.distributed import as_completed
 
-    client, cluster = make_client(n_workers, address)
+    client, cluster = make_client(n_workers, address, security)
     try:
         futures = [client.submit(fn, *args, pure=False) for args in tasks]
         index = {f.key: i for i, f in enumerate(futures)}
@@ -1290,6 +1293,7 @@ def run_k3_stage(
     """The k3 loops of every seeing of ``fits.zarr`` with a finite l0, and the k3 dataset."""
     report = report or log.info
     check_adaptive_config(cfg)
+    scheduler = scheduler_settings(cfg)  # a bad TLS setting stops here
     fits = _open(fits_path)
     require(fits, fits_path, FITS_VARIABLES, ordered=False)
     s = np.asarray(fits["seeing"].values, dtype=float)
@@ -1305,7 +1309,7 @@ def run_k3_stage(
         k3_task,
         tasks,
         n_workers,
-        cfg["sweep"].get("scheduler_address"),
+        scheduler,
         report,
         lambda r: f"k3 loop at {r[0]:.3f} arcsec",
     )
@@ -1324,6 +1328,7 @@ def run_adaptive_stage(
     """Every scenario in both modes, and the scenario dataset."""
     report = report or log.info
     check_adaptive_config(cfg)
+    scheduler = scheduler_settings(cfg)  # a bad TLS setting stops here
     fits = _open(fits_path)
     require(fits, fits_path, {**FITS_VARIABLES, "k2": ()}, ordered=False)
     k3ds = _open(k3_path)
@@ -1351,7 +1356,7 @@ def run_adaptive_stage(
         scenario_task,
         tasks,
         n_workers,
-        cfg["sweep"].get("scheduler_address"),
+        scheduler,
         report,
         lambda r: f"{r[0]} ({r[1]}): final average Strehl {r[2]['strehl_running'][-1]:.3f}",
     )

@@ -41,7 +41,7 @@ import numpy as np
 import xarray as xr
 
 from .bank import select_defocus
-from .cluster import make_client
+from .cluster import make_client, scheduler_settings
 from .config import config_hash, stage_hash, sweep_axes
 from .fft import FFTProbe
 from .simulate import run_loops
@@ -349,12 +349,6 @@ def write_task(path: Path, i: int, j: int, result: dict[str, np.ndarray]) -> Non
 # driver
 
 
-def scheduler_address(cfg: dict) -> str | None:
-    """Address of the dask scheduler to use: ``sweep.scheduler_address``, else
-    ``DASK_SCHEDULER_ADDRESS``, else None (a LocalCluster)."""
-    return cfg["sweep"].get("scheduler_address") or os.environ.get("DASK_SCHEDULER_ADDRESS") or None
-
-
 def _probe_worker(paths: list[str]) -> dict:
     """Run on each worker of an existing cluster before the sweep (see :func:`_check_workers`)."""
     import curvao
@@ -466,6 +460,7 @@ def run_sweep(
     bank_path = str(Path(bank_path).absolute())
     report = report or log.info
     rows = _check_seeing_indices(cfg, seeing_indices)
+    address, security = scheduler_settings(cfg)  # a bad TLS setting stops here
     done = open_or_create_work_store(work_path, cfg, seeing_indices)
     row_of = {int(i): k for k, i in enumerate(rows)}
     todo = task_order(
@@ -479,8 +474,7 @@ def run_sweep(
         return done
     from dask.distributed import as_completed
 
-    address = scheduler_address(cfg)
-    client, cluster = make_client(n_workers, address)
+    client, cluster = make_client(n_workers, address, security)
     try:
         if address:
             workers = _check_workers(client, [system_path, bank_path])
