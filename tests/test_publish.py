@@ -80,7 +80,7 @@ def test_parts_are_archived_and_a_fresh_workdir_resumes_from_them(kept_run):
 
 @pytest.mark.slow
 def test_replay_reproduces_published_loops_and_catches_an_altered_value(kept_run, tmp_path):
-    root, dest = kept_run
+    _, dest = kept_run
     from curvao.config import load_config
     from curvao.sweep_store import merge_parts
 

@@ -48,7 +48,7 @@ import xarray as xr
 
 from . import realizations as rz
 from .bank import select_defocus
-from .cluster import make_client
+from .cluster import make_client, scheduler_settings
 from .config import config_hash, sweep_axes
 from .fft import FFTProbe
 from .simulate import run_loops
@@ -235,12 +235,6 @@ def stage_shares(seconds: dict[str, float]) -> str:
 # driver
 
 
-def scheduler_address(cfg: dict) -> str | None:
-    """Address of the dask scheduler to use: ``sweep.scheduler_address``, else
-    ``DASK_SCHEDULER_ADDRESS``, else None (a LocalCluster)."""
-    return cfg["sweep"].get("scheduler_address") or os.environ.get("DASK_SCHEDULER_ADDRESS") or None
-
-
 def _probe_worker(paths: list[str]) -> dict:
     """Run on each worker of an existing cluster before the sweep (see :func:`_check_workers`)."""
     import curvao
@@ -368,7 +362,7 @@ def run_sweep(
         Work store (created or resumed).
     n_workers : int
         Worker processes of the LocalCluster (ignored with a scheduler address, see
-        :func:`scheduler_address`).
+        :func:`curvao.cluster.scheduler_address`).
     max_tasks : int, optional
         Stop after this many new tasks (used to test resuming).
     report : callable, optional
@@ -401,6 +395,7 @@ def run_sweep(
     if 0 not in reals and reference is None:
         raise ValueError("a part without realisation 0 needs realisation 0's optimum (reference)")
     half = rz.sweep_window(cfg)
+    address, security = scheduler_settings(cfg)  # a bad TLS setting stops here
     open_or_create_work_store(work_path, cfg, rows, reals)
 
     def plan() -> list[tuple[int, int, int]]:
@@ -414,8 +409,7 @@ def run_sweep(
         return done
     from dask.distributed import as_completed
 
-    address = scheduler_address(cfg)
-    client, cluster = make_client(n_workers, address)
+    client, cluster = make_client(n_workers, address, security)
     h = config_hash({"parts": [part_hash(cfg, r) for r in reals]})
     submitted: set[tuple[int, int, int]] = set()
     budget = [len(todo) + 10**9 if max_tasks is None else int(max_tasks)]
@@ -518,7 +512,6 @@ __all__ = [
     "part_labels",
     "run_sweep",
     "run_task",
-    "scheduler_address",
     "stage_shares",
     "worker_task",
 ]
