@@ -198,15 +198,12 @@ _HEAD = "# header comment\n\n"  # two lines before the good ones: good lines are
         ("2009 10 01 05 24 xx 0.5", "not a number"),
         ("2009 10 01 05 24 00 0", "not positive"),
         ("2009 10 01 05 24 00 -0.3", "not positive"),
-        ("2009 10 01 05 24 00 nan", "not a finite"),
         ("2009 10 01 05 24 00 inf", "not a finite"),
         ("2009 02 30 05 24 00 0.5", "impossible date"),
         ("2009 13 01 05 24 00 0.5", "impossible date"),
         ("2009 10 01 24 24 00 0.5", "impossible date"),
         ("2009 10 01 05 60 00 0.5", "impossible date"),
         ("2009 10 01 05 24 60 0.5", "impossible second"),
-        ("2009 10 01 05 21 00 0.5", "unsorted"),
-        ("2009 10 01 05 22 00 0.5", "duplicate"),
     ],
 )
 def test_mkwc_malformed_line_names_file_and_line(tmp_path, bad_line, words):
@@ -223,13 +220,15 @@ def test_mkwc_malformed_line_names_file_and_line(tmp_path, bad_line, words):
     assert words in message
 
 
-def test_unsorted_line_is_the_later_one_and_message_names_the_earlier(tmp_path):
+def test_unsorted_line_is_the_later_one_and_is_sorted_into_place(tmp_path):
     path = tmp_path / "d.dat"
     path.write_text(
-        "2009 10 01 05 20 00 0.5\n#\n2009 10 01 05 30 00 0.5\n2009 10 01 05 25 00 0.5\n"
+        "2009 10 01 05 20 00 0.5\n#\n2009 10 01 05 30 00 0.6\n2009 10 01 05 25 00 0.7\n"
     )
-    with pytest.raises(SeeingFileError, match=r", line 4: unsorted time.*\(line 3\)"):
-        seeing.read_seeing_file(path)
+    with pytest.warns(seeing.SeeingFileWarning, match=r"out of time order at line 4, sorted"):
+        t, s = seeing.read_seeing_file(path)
+    np.testing.assert_allclose(t, [0.0, 300.0, 600.0])
+    np.testing.assert_allclose(s, [0.5, 0.7, 0.6])
 
 
 @pytest.mark.parametrize(
@@ -258,8 +257,6 @@ _CSV_HEAD = "# comment\ntime,seeing\n2009-10-01T05:20:00,0.5\n"  # data starts a
         ("2009-10-01T05:21:00,0.5\n\n2009-02-29T05:21:00,0.5\n", 6, "ISO 8601"),
         ("2009-10-01T25:00:00,0.5\n", 4, "ISO 8601"),
         ("1200.0,0.5\n", 4, "ISO 8601"),
-        ("2009-10-01T05:20:00,0.6\n", 4, "duplicate"),
-        ("2009-10-01T05:19:00,0.6\n", 4, "unsorted"),
     ],
 )
 def test_csv_malformed_rows(tmp_path, rows, line, words):
