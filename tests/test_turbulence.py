@@ -284,7 +284,7 @@ def test_load_screen_roundtrip(tmp_path):
 @pytest.mark.parametrize(
     ("content", "what"),
     [
-        (np.zeros(300), "dimensions"),
+        (np.zeros(300), "dimension"),
         (np.full((64, 256), np.nan), "NaN"),
         (np.zeros((32, 256)), "shape"),
         (np.zeros((64, 100)), "shape"),
@@ -305,9 +305,9 @@ def test_load_screen_missing_or_unreadable(tmp_path):
         load_screen(tmp_path / "nope.npy", (64, 200))
     p = tmp_path / "text.npy"
     p.write_text("not an array")
-    with pytest.raises(ValueError, match="could not be read"):
+    with pytest.raises(ValueError, match=r"not a NumPy \.npy file \(it is text"):
         load_screen(p, (64, 200))
     p = tmp_path / "obj.npy"
     np.save(p, np.array([{"a": 1}], dtype=object), allow_pickle=True)
-    with pytest.raises(ValueError, match="could not be read"):
+    with pytest.raises(ValueError, match="Python objects"):
         load_screen(p, (64, 200))
