@@ -30,15 +30,20 @@ import numpy as np
 import yaml
 from jsonschema.exceptions import best_match
 
+from . import seeing, turbulence
+
 __all__ = [
     "DEFAULT_CONFIG",
+    "MAX_GRID_VALUES",
     "ConfigError",
+    "check_adaptive_config",
     "config_hash",
     "defocus_label",
     "defocus_values",
     "load_config",
     "load_schema",
     "parse_defocus_label",
+    "required_screen_columns",
     "validate_config",
 ]
 
@@ -50,6 +55,11 @@ is given no path."""
 _SCHEMA_RESOURCE = ("schema", "config.schema.json")
 
 _LABEL_RE = re.compile(r"^-?\d+\.\d{3}$")
+
+MAX_GRID_VALUES = 10_000
+"""Most values a ``{start, stop, step}`` grid may have (the schema caps
+``sweep.seeing_arcsec.num`` alike): far above any sweep that can run, far below a size
+that would exhaust memory while the configuration is checked."""
 
 
 class ConfigError(ValueError):
@@ -192,6 +202,8 @@ def _show(value: Any) -> str:
         return "true" if value else "false"
     if isinstance(value, dict):
         return "a mapping"
+    if isinstance(value, float | np.floating) and not math.isfinite(value):
+        return ".nan" if math.isnan(value) else (".inf" if value > 0 else "-.inf")
     return repr(value)
 
 
@@ -285,8 +297,12 @@ def _describe_array(schema: Mapping) -> str:
     return head
 
 
-def _subschema(root: Mapping, path) -> Mapping:
-    """The schema that governs the value at ``path`` (a key/index sequence)."""
+def _subschema(root: Mapping, path, exact: bool = False) -> Mapping | None:
+    """The schema that governs the value at ``path`` (a key/index sequence).
+
+    Where the schema does not reach that far, the deepest schema found, or None if
+    ``exact``.
+    """
     schema = root
     for part in path:
         if isinstance(part, int):
@@ -294,14 +310,23 @@ def _subschema(root: Mapping, path) -> Mapping:
             nxt = prefix[part] if part < len(prefix) else schema.get("items")
         else:
             nxt = schema.get("properties", {}).get(part)
+            if nxt is None and "properties" not in schema:
+                nxt = schema.get("additionalProperties")  # free-named entries
         if not isinstance(nxt, Mapping):
-            break
+            return None if exact else schema
         schema = nxt
     return schema
 
 
 def _not_allowed(key: str, value: Any, allowed: str) -> ConfigError:
     return ConfigError(f"config key '{key}': {_show(value)} is not allowed (must be {allowed})")
+
+
+def _below(key: str, value: Any, limit: str, bound: Any, why: str = "", strict=True) -> None:
+    """Refuse ``value`` unless ``< bound`` (``<= bound`` if not ``strict``); ``limit``
+    names the bound (a key or an expression of keys), ``why`` says what it is for."""
+    if value >= bound if strict else value > bound:
+        raise _not_allowed(key, value, f"{'<' if strict else '<='} {limit} = {bound!r}{why}")
 
 
 def _message(error: jsonschema.ValidationError, root: Mapping) -> ConfigError:
@@ -379,6 +404,13 @@ def _cross_checks(cfg: Mapping) -> None:
             loop["discard_iterations"],
             f"< loop.iterations = {loop['iterations']!r}",
         )
+    _below(
+        "loop.delay_frames",
+        loop["delay_frames"],
+        "loop.iterations - loop.discard_iterations",
+        loop["iterations"] - loop["discard_iterations"],
+        ", the iterations the averages keep",
+    )
 
     grid = cfg["bank"]["defocus_m"]
     if grid["start"] > grid["stop"]:
@@ -413,13 +445,296 @@ def _cross_checks(cfg: Mapping) -> None:
             )
 
 
-def validate_config(cfg: dict) -> dict:
-    """Validate a complete configuration against the schema and the cross-checks.
+# ---------------------------------------------------------------------------------------
+# Non-finite numbers
+# ---------------------------------------------------------------------------------------
+
+
+def _allows_number(schema: Mapping) -> bool:
+    """Whether a (sub)schema accepts some number (a numeric type, enum or const)."""
+    types = schema.get("type")
+    types = set(types) if isinstance(types, list) else {types}
+    listed = [*schema.get("enum", ()), *([schema["const"]] if "const" in schema else [])]
+    if types & {"number", "integer"} or any(
+        isinstance(v, int | float) and not isinstance(v, bool) for v in listed
+    ):
+        return True
+    return any(_allows_number(b) for key in ("anyOf", "oneOf") for b in schema.get(key, ()))
+
+
+def _non_finite(value: Any, path: tuple = ()):
+    """Yield ``(path, value)`` of every NaN or infinite number in a nested value."""
+    if isinstance(value, Mapping):
+        items = value.items()
+    elif isinstance(value, list | tuple):
+        items = enumerate(value)
+    else:
+        if isinstance(value, float | np.floating) and not math.isfinite(value):
+            yield path, value
+        return
+    for key, sub in items:
+        yield from _non_finite(sub, (*path, key))
+
+
+def _check_finite(cfg: Mapping, root: Mapping) -> None:
+    """Refuse NaN and infinity in any numeric key (JSON-schema bounds let NaN through).
+
+    Every leaf is looked at, so a key added to the schema is covered without a change
+    here. A non-finite value where the schema has no number (an unknown key, a string
+    key) is left to the schema's message.
+    """
+    for path, value in _non_finite(cfg):
+        schema = _subschema(root, path, exact=True)
+        if schema is not None and _allows_number(schema):
+            raise _not_allowed(_dotted(path), value, f"finite: {_describe(schema)}")
+
+
+# ---------------------------------------------------------------------------------------
+# Screens long enough for their runs
+# ---------------------------------------------------------------------------------------
+
+
+def required_screen_columns(cfg: Mapping, iterations: int, rate_hz: float | None = None) -> int:
+    """Screen columns a run of ``iterations`` frames reads without wrapping.
+
+    The pupil window (``dm.influence_pixels`` wide, plus one column for the sub-pixel
+    interpolation) starts at column 0 and moves ``wind / (rate dx)`` columns per frame.
+
+    Parameters
+    ----------
+    cfg : mapping
+        Configuration.
+    iterations : int
+        Frames of the run.
+    rate_hz : float, optional
+        Loop rate [Hz]; default ``adaptive.rate_hz`` (the Sec. 4 screen). The Sec. 3
+        screen runs at ``loop.rate_hz``.
+
+    Returns
+    -------
+    int
+        ``floor((iterations - 1) * wind / (rate dx)) + dm.influence_pixels + 1``.
+    """
+    rate = float(cfg["adaptive"]["rate_hz"] if rate_hz is None else rate_hz)
+    dx = float(cfg["telescope"]["diameter_m"]) / int(cfg["telescope"]["pupil_pixels"])
+    step = turbulence.shift_per_frame(float(cfg["atmosphere"]["wind_speed_m_s"]), rate, dx)
+    last = max(int(iterations) - 1, 0) * step
+    return math.floor(last) + int(cfg["dm"]["influence_pixels"]) + 1
+
+
+def _check_sec3_screen(cfg: Mapping, file_shape: tuple[int, int] | None) -> None:
+    """The Sec. 3 screen (generated, or the screen file's) must hold the whole loop."""
+    loop, wind = cfg["loop"], cfg["atmosphere"]["wind_speed_m_s"]
+    needed = required_screen_columns(cfg, loop["iterations"], loop["rate_hz"])
+    n_if = cfg["dm"]["influence_pixels"]
+    why = (
+        f"the pupil window (dm.influence_pixels = {n_if} px, plus 1 for the interpolation) "
+        f"moves {needed - n_if - 1} px in loop.iterations = {loop['iterations']} frames at "
+        f"loop.rate_hz = {loop['rate_hz']!r} Hz and atmosphere.wind_speed_m_s = {wind!r}, "
+        "and a screen that wraps jumps by its subharmonic tilt"
+    )
+    if file_shape is None:
+        cols = cfg["atmosphere"]["screen_pixels"][1]
+        if cols < needed:
+            raise _not_allowed("atmosphere.screen_pixels[1]", cols, f">= {needed}: {why}")
+    elif file_shape[1] < needed:
+        raise _not_allowed(
+            "atmosphere.screen_file",
+            cfg["atmosphere"]["screen_file"],
+            f"a screen of >= {needed} columns (this one has shape {file_shape}): {why}",
+        )
+
+
+# ---------------------------------------------------------------------------------------
+# The adaptive (Sec. 4) section
+# ---------------------------------------------------------------------------------------
+
+_NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_-]*$")
+_KIND_KEYS: dict[str, tuple[str, ...]] = {
+    "rising": ("start_arcsec", "stop_arcsec"),
+    "random": ("low_arcsec", "high_arcsec", "seed_offset"),
+    "file": ("path", "format", "mode"),
+}
+
+
+def _check_scenario(key: str, spec: Mapping) -> None:
+    """Name, sequence keys and bounds of one scenario."""
+    name = key.rsplit(".", 1)[1]
+    if not _NAME.fullmatch(name):
+        raise ConfigError(
+            f"config key '{key}': scenario name {name!r} is not allowed (must start with a "
+            "letter and hold only letters, digits, '_' and '-')"
+        )
+    kind = spec["sequence"]
+    for k in (k for keys in _KIND_KEYS.values() for k in keys if k not in _KIND_KEYS[kind]):
+        if k in spec:
+            raise ConfigError(
+                f"config key '{key}.{k}': not used by sequence {kind!r} (its keys: "
+                f"{', '.join(_KIND_KEYS[kind])}); remove it"
+            )
+    if kind == "random" and spec["low_arcsec"] > spec["high_arcsec"]:
+        raise _not_allowed(
+            f"{key}.low_arcsec",
+            spec["low_arcsec"],
+            f"<= {key}.high_arcsec = {spec['high_arcsec']!r}",
+        )
+
+
+def _check_sec4_runs(cfg: Mapping, shortest: int, shortest_key: str) -> None:
+    """The loop's delay and discard against the k3 loops and the shortest scenario run."""
+    loop, ad = cfg["loop"], cfg["adaptive"]
+    ctl, k3 = ad["controller"], ad["k3"]
+    delay, discard = loop["delay_frames"], loop["discard_iterations"]
+    k3_kept = "adaptive.k3.iterations - adaptive.k3.start"
+    k3_why = ", the iterations whose mirror variance the k3 fit uses"
+    _below("loop.delay_frames", delay, k3_kept, k3["iterations"] - k3["start"], k3_why)
+    _below("loop.discard_iterations", discard, "adaptive.k3.iterations", k3["iterations"])
+    run = f"{shortest_key}.steps * adaptive.iterations_per_seeing"
+    _below("loop.discard_iterations", discard, run, shortest, ", the shortest run")
+    _below("loop.delay_frames", delay, f"{run} - loop.discard_iterations", shortest - discard)
+    never = ": the controller would never act in that run"
+    _below("adaptive.controller.start", ctl["start"], run, shortest, never)
+    one_step = ", so that the variance estimate can see a single seeing step"
+    ips, ips_key = ad["iterations_per_seeing"], "adaptive.iterations_per_seeing"
+    _below("adaptive.controller.window", ctl["window"], ips_key, ips, one_step, strict=False)
+
+
+def check_adaptive_config(cfg: Mapping) -> None:
+    """Cross-checks of the ``adaptive`` section (the schema has checked each key alone).
+
+    Scenario names; no key of another sequence kind; ``low <= high``; the controller
+    and k3 windows within their starts; ``k3.start < k3.iterations``; bounds increasing
+    and holding a bank defocus; a screen long enough for the longest scenario and for
+    the k3 loops; at most one scenario per paper figure; the read-out delay and the
+    discarded iterations shorter than the k3 loops and the shortest scenario run, which
+    the controller must act in; the controller window within one seeing step.
+    Recorded seeing files are read by :func:`validate_config`.
+
+    Raises
+    ------
+    ConfigError
+        Naming the dotted key, its value and what is allowed.
+    """
+    ad = cfg["adaptive"]
+    ctl, k3 = ad["controller"], ad["k3"]
+    window = "adaptive.controller.window"
+    _below(window, ctl["window"], "adaptive.controller.start", ctl["start"], strict=False)
+    _below("adaptive.k3.window", k3["window"], "adaptive.k3.start", k3["start"], strict=False)
+    _below("adaptive.k3.start", k3["start"], "adaptive.k3.iterations", k3["iterations"])
+    lo, hi = (float(v) for v in ctl["bounds_m"])
+    if lo >= hi:
+        raise _not_allowed(
+            "adaptive.controller.bounds_m", list(ctl["bounds_m"]), "[low, high] with low < high"
+        )
+    bank = defocus_values(cfg)
+    if not np.any((bank >= lo - 1e-9) & (bank <= hi + 1e-9)):
+        raise _not_allowed(
+            "adaptive.controller.bounds_m",
+            list(ctl["bounds_m"]),
+            f"a range holding a bank defocus (bank.defocus_m gives {bank.tolist()})",
+        )
+    rows, cols = (int(v) for v in ad["screen_pixels"])
+    n_if = int(cfg["dm"]["influence_pixels"])
+    if rows < n_if:
+        raise _not_allowed("adaptive.screen_pixels[0]", rows, f">= dm.influence_pixels = {n_if}")
+    figures: dict[int, str] = {}
+    longest = int(k3["iterations"])
+    shortest, shortest_key = math.inf, ""
+    for name, spec in ad["scenarios"].items():
+        key = f"adaptive.scenarios.{name}"
+        _check_scenario(key, spec)
+        fig = spec["figure"]
+        if fig is not None:
+            if fig in figures:
+                raise _not_allowed(
+                    f"{key}.figure", fig, f"another figure than scenario {figures[fig]!r} draws"
+                )
+            figures[fig] = str(name)
+        length = int(spec["steps"]) * int(ad["iterations_per_seeing"])
+        longest = max(longest, length)
+        if length < shortest:
+            shortest, shortest_key = length, key
+    needed = required_screen_columns(cfg, longest)
+    if cols < needed:
+        raise _not_allowed(
+            "adaptive.screen_pixels[1]",
+            cols,
+            f">= {needed}: the longest run ({longest} iterations at {ad['rate_hz']!r} Hz) moves "
+            "the pupil window that far, and the screen does not wrap smoothly",
+        )
+    _check_sec4_runs(cfg, int(shortest), shortest_key)
+
+
+# ---------------------------------------------------------------------------------------
+# Files named in the configuration
+# ---------------------------------------------------------------------------------------
+
+
+def _existing_file(key: str, value: str, base: Path) -> Path:
+    """``value`` resolved against ``base``; refused unless it is an existing file."""
+    path = Path(value)
+    full = path if path.is_absolute() else base / path
+    if not full.is_file():
+        what = "is not a file" if full.exists() else "does not exist"
+        where = "" if path.is_absolute() else f" (relative paths start from {base})"
+        raise ConfigError(f"config key '{key}': {value!r} {what}{where}")
+    return full
+
+
+def _check_screen_file(cfg: Mapping, base: Path) -> tuple[int, int] | None:
+    """Shape of the screen file from its ``.npy`` header (None without one)."""
+    value = cfg["atmosphere"]["screen_file"]
+    if value is None:
+        return None
+    path = _existing_file("atmosphere.screen_file", value, base)
+    min_shape = tuple(int(v) for v in cfg["atmosphere"]["screen_pixels"])
+    try:
+        return turbulence.screen_file_shape(path, min_shape)
+    except ValueError as err:
+        raise ConfigError(f"config key 'atmosphere.screen_file': {err}") from None
+
+
+def _check_seeing_files(cfg: Mapping, base: Path) -> None:
+    """Read every recorded seeing file and map it onto its scenario's steps."""
+    ad = cfg["adaptive"]
+    step_s = int(ad["iterations_per_seeing"]) / float(ad["rate_hz"])
+    for name, spec in ad["scenarios"].items():
+        if spec["sequence"] != "file":
+            continue
+        key = f"adaptive.scenarios.{name}"
+        path = _existing_file(f"{key}.path", spec["path"], base)
+        try:
+            t, s = seeing.read_seeing_file(path, spec["format"])
+        except seeing.SeeingFileError as err:
+            raise ConfigError(f"config key '{key}.path': {err}") from None
+        except OSError as err:
+            raise ConfigError(
+                f"config key '{key}.path': {str(path)!r} cannot be read ({err.strerror or err})"
+            ) from None
+        try:
+            seeing.resample_to_steps(t, s, int(spec["steps"]), step_s, spec["mode"])
+        except ValueError as err:
+            raise ConfigError(f"config key '{key}': {path}: {err}") from None
+
+
+def validate_config(cfg: dict, base_dir: str | Path | None = None) -> dict:
+    """Validate a complete configuration: each key, the keys together, the files it names.
+
+    In order: no NaN or infinity in any numeric key; the JSON schema (types, ranges, no
+    unknown keys); the cross-checks between keys (:func:`check_adaptive_config` for the
+    ``adaptive`` section); ``atmosphere.screen_file`` from its ``.npy`` header (the data
+    is not read); each Sec. 3 and Sec. 4 screen long enough for its run; every recorded
+    seeing file (``sequence: file``) read in full (:func:`curvao.seeing.read_seeing_file`,
+    whose :class:`~curvao.seeing.SeeingFileWarning` repairs are reported here) and mapped
+    onto its scenario's steps.
 
     Parameters
     ----------
     cfg : dict
         Merged configuration (e.g. from :func:`load_config`, or Snakemake's ``config``).
+    base_dir : str or Path, optional
+        Directory that relative file paths start from; default the current directory
+        (the Snakemake working directory, where the jobs read the files).
 
     Returns
     -------
@@ -429,15 +744,21 @@ def validate_config(cfg: dict) -> dict:
     Raises
     ------
     ConfigError
-        With one message naming the dotted key, its value and what is allowed.
+        With one message naming the dotted key, its value (or the file and line) and
+        what is allowed.
     """
     if not isinstance(cfg, Mapping):
         raise ConfigError(f"the configuration must be a mapping of keys, got {type(cfg).__name__}")
     validator = _validator()
+    _check_finite(cfg, validator.schema)
     error = best_match(validator.iter_errors(cfg))
     if error is not None:
         raise _message(error, validator.schema) from None
     _cross_checks(cfg)
+    check_adaptive_config(cfg)
+    base = Path.cwd() if base_dir is None else Path(base_dir)
+    _check_sec3_screen(cfg, _check_screen_file(cfg, base))
+    _check_seeing_files(cfg, base)
     return cfg
 
 
@@ -547,14 +868,20 @@ def stepped_values(cfg: Mapping, key: str) -> np.ndarray:
     Raises
     ------
     ConfigError
-        If ``start > stop`` or ``stop - start`` is not a whole number of steps (to 1e-6
-        of a step).
+        If ``start > stop``, ``stop - start`` is not a whole number of steps (to 1e-6
+        of a step) or the grid would have more than :data:`MAX_GRID_VALUES` values.
     """
     grid: Any = cfg
     for part in key.split("."):
         grid = grid[part]
     start, stop, step = (float(grid[k]) for k in ("start", "stop", "step"))
     ratio = (stop - start) / step
+    if not ratio < MAX_GRID_VALUES:  # also an infinite ratio
+        raise _not_allowed(
+            f"{key}.step",
+            grid["step"],
+            f"a step giving at most {MAX_GRID_VALUES} values from {key}.start to {key}.stop",
+        )
     n = round(ratio)
     if n < 0:
         raise _not_allowed(f"{key}.start", grid["start"], f"<= {key}.stop = {grid['stop']!r}")

@@ -64,9 +64,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import logging
-import math
 import os
-import re
 import time
 import zlib
 from collections.abc import Callable, Mapping, Sequence
@@ -79,7 +77,12 @@ from . import dm, imaging, seeing, turbulence
 from .adaptive import DefocusController, eq5_abscissa, snap, windowed_mean
 from .bank import select_defocus
 from .cluster import make_client
-from .config import ConfigError, config_hash, defocus_values
+from .config import (
+    ConfigError,
+    check_adaptive_config,
+    config_hash,
+    required_screen_columns,
+)
 from .fits import eq4_abscissa, fit_through_origin, require
 from .loop import LoopResult, run_closed_loop
 from .simulate import moving_window_phase, photon_noise
@@ -125,12 +128,6 @@ K3_VARIABLES: dict[str, tuple[str, ...]] = {"k3": ()}
 
 _SEEING = {"units": "arcsec", "long_name": "seeing FWHM at 0.5 um"}
 _DEFOCUS_LONG = "defocus distance l in the f/60 beam"
-_NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_-]*$")
-_KIND_KEYS: dict[str, tuple[str, ...]] = {
-    "rising": ("start_arcsec", "stop_arcsec"),
-    "random": ("low_arcsec", "high_arcsec", "seed_offset"),
-    "file": ("path", "format", "mode"),
-}
 
 
 def _var(dims, data, units: str, long_name: str) -> tuple:
@@ -159,108 +156,6 @@ def _n_sub(cfg: Mapping) -> int:
 
 def _dx(cfg: Mapping) -> float:
     return float(cfg["telescope"]["diameter_m"]) / int(cfg["telescope"]["pupil_pixels"])
-
-
-def required_screen_columns(cfg: Mapping, iterations: int) -> int:
-    """Screen columns a run of ``iterations`` Sec. 4 frames needs without wrapping.
-
-    The window (``dm.influence_pixels`` wide, plus one column for the sub-pixel
-    interpolation) starts at column 0 and moves ``wind / (rate dx)`` columns per frame.
-    """
-    step = turbulence.shift_per_frame(
-        float(cfg["atmosphere"]["wind_speed_m_s"]), float(cfg["adaptive"]["rate_hz"]), _dx(cfg)
-    )
-    last = max(int(iterations) - 1, 0) * step
-    return math.floor(last) + int(cfg["dm"]["influence_pixels"]) + 1
-
-
-def _bad(key: str, value, allowed: str) -> ConfigError:
-    shown = "null" if value is None else repr(value)
-    return ConfigError(f"config key '{key}': {shown} is not allowed (must be {allowed})")
-
-
-def check_adaptive_config(cfg: Mapping) -> None:
-    """Cross-checks of the ``adaptive`` section (the schema has checked each key alone).
-
-    Scenario names; no key of another sequence kind; ``low <= high``; the controller
-    and k3 windows within their starts; ``k3.start < k3.iterations``; bounds increasing
-    and holding a bank defocus; a screen long enough for the longest scenario and for
-    the k3 loops; at most one scenario per paper figure.
-
-    Raises
-    ------
-    ConfigError
-        Naming the dotted key, its value and what is allowed.
-    """
-    ad = cfg["adaptive"]
-    ctl, k3 = ad["controller"], ad["k3"]
-    if ctl["window"] > ctl["start"]:
-        raise _bad(
-            "adaptive.controller.window",
-            ctl["window"],
-            f"<= adaptive.controller.start = {ctl['start']!r}",
-        )
-    if k3["window"] > k3["start"]:
-        raise _bad("adaptive.k3.window", k3["window"], f"<= adaptive.k3.start = {k3['start']!r}")
-    if k3["start"] >= k3["iterations"]:
-        raise _bad(
-            "adaptive.k3.start", k3["start"], f"< adaptive.k3.iterations = {k3['iterations']!r}"
-        )
-    lo, hi = (float(v) for v in ctl["bounds_m"])
-    if lo >= hi:
-        raise _bad(
-            "adaptive.controller.bounds_m", list(ctl["bounds_m"]), "[low, high] with low < high"
-        )
-    bank = defocus_values(cfg)
-    if not np.any((bank >= lo - 1e-9) & (bank <= hi + 1e-9)):
-        raise _bad(
-            "adaptive.controller.bounds_m",
-            list(ctl["bounds_m"]),
-            f"a range holding a bank defocus (bank.defocus_m gives {bank.tolist()})",
-        )
-    rows, cols = (int(v) for v in ad["screen_pixels"])
-    n_if = int(cfg["dm"]["influence_pixels"])
-    if rows < n_if:
-        raise _bad("adaptive.screen_pixels[0]", rows, f">= dm.influence_pixels = {n_if}")
-    figures: dict[int, str] = {}
-    longest = int(k3["iterations"])
-    for name, spec in ad["scenarios"].items():
-        key = f"adaptive.scenarios.{name}"
-        if not _NAME.fullmatch(str(name)):
-            raise ConfigError(
-                f"config key '{key}': scenario name {name!r} is not allowed (must start with a "
-                "letter and hold only letters, digits, '_' and '-')"
-            )
-        kind = spec["sequence"]
-        foreign = [k for keys in _KIND_KEYS.values() for k in keys if k not in _KIND_KEYS[kind]]
-        for k in foreign:
-            if k in spec:
-                raise ConfigError(
-                    f"config key '{key}.{k}': not used by sequence {kind!r} (its keys: "
-                    f"{', '.join(_KIND_KEYS[kind])}); remove it"
-                )
-        if kind == "random" and spec["low_arcsec"] > spec["high_arcsec"]:
-            raise _bad(
-                f"{key}.low_arcsec",
-                spec["low_arcsec"],
-                f"<= {key}.high_arcsec = {spec['high_arcsec']!r}",
-            )
-        fig = spec["figure"]
-        if fig is not None:
-            if fig in figures:
-                raise _bad(
-                    f"{key}.figure", fig, f"another figure than scenario {figures[fig]!r} draws"
-                )
-            figures[fig] = str(name)
-        longest = max(longest, int(spec["steps"]) * int(ad["iterations_per_seeing"]))
-    needed = required_screen_columns(cfg, longest)
-    if cols < needed:
-        raise _bad(
-            "adaptive.screen_pixels[1]",
-            cols,
-            f">= {needed}: the longest run ({longest} iterations at {ad['rate_hz']!r} Hz) moves "
-            "the pupil window that far, and the screen does not wrap smoothly",
-        )
 
 
 # ---------------------------------------------------------------------------------------
