@@ -2,12 +2,14 @@
 
 The configuration is a nested mapping read from YAML: ``config/config.yaml`` in the
 repository holds every key (the paper's Table 1) and override files such as
-``config/quick.yaml`` or ``config/test.yaml`` change a few of them. Validation has two
-parts: a JSON schema shipped with the package (``curvao/schema/config.schema.json``,
-draft 2020-12: types, ranges, no unknown keys) and cross-checks between keys done here
-(e.g. the obstruction must be smaller than the pupil). Any failure raises
-:class:`ConfigError` with one message that names the dotted key, the offending value and
-what is allowed.
+``config/quick.yaml`` or ``config/test.yaml`` change a few of them. Validation has four
+parts: no NaN or infinity in any numeric key; a JSON schema shipped with the package
+(``curvao/schema/config.schema.json``, draft 2020-12: types, ranges, no unknown keys);
+cross-checks between keys done here (e.g. the obstruction must be smaller than the
+pupil, each phase screen long enough for its run); and the files the configuration names
+(the screen file's ``.npy`` header, every recorded seeing file read in full). Any failure
+raises :class:`ConfigError` with one message that names the dotted key, the offending
+value (or the file and line) and what is allowed.
 
 Values are in the units written in the key names (metres, arcsec, Hz, pixels).
 """
