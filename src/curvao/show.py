@@ -156,16 +156,27 @@ def _key_numbers(ds: xr.Dataset) -> list[str]:
             in_fit = np.asarray(ds["in_fit"].values, dtype=bool)
             used = f", fit to {in_fit.sum()} of {in_fit.size} points"
         out.append(f"  k2 = {_num(k2)} +- {_num(unc)}{used}  (paper: 0.68 +- 0.07)")
+        if "k2_spread" in names and "realization" in ds.dims:
+            out.append(
+                f"  k2 over {ds.sizes['realization']} realisations: sd "
+                f"{_num(float(ds['k2_spread'].values))} (each: "
+                + ", ".join(_num(v) for v in _values(ds, "k2_realization"))
+                + ")"
+            )
     if "k3" in names:
         k3 = float(ds["k3"].values)
         unc = float(ds["k3_uncertainty"].values) if "k3_uncertainty" in names else math.nan
         out.append(f"  k3 = {_num(k3)} +- {_num(unc)}  (paper: 1.2 +- 0.1)")
     if "constant_defocus" in names and "policy" in ds.coords:
+        held_da = ds["constant_defocus"]
+        where = ""
+        if "realization" in held_da.dims:
+            held_da, where = held_da.isel(realization=0), " (realisation 0)"
         held = ", ".join(
             f"{p} {_num(v)} m"
-            for p, v in zip(ds["policy"].values, _values(ds, "constant_defocus"), strict=True)
+            for p, v in zip(ds["policy"].values, np.asarray(held_da.values, float), strict=True)
         )
-        out.append(f"  defocus held constant: {held}")
+        out.append(f"  defocus held constant{where}: {held}")
 
     per_seeing = [
         ("l0", "l0 [m]"),
@@ -176,27 +187,48 @@ def _key_numbers(ds: xr.Dataset) -> list[str]:
         ("theta50", "theta50 [arcsec]"),
         ("theta50_reference", "Kolmogorov theta50 [arcsec]"),
     ]
-    columns = [
-        (label, _values(ds, n))
-        for n, label in per_seeing
-        if n in names and ds[n].dims == ("seeing",)
-    ]
+    columns = []
+    for n, label in per_seeing:
+        if n not in names:
+            continue
+        if ds[n].dims == ("seeing",):
+            columns.append((label, [_num(v) for v in _values(ds, n)]))
+        elif ds[n].dims == ("realization", "seeing"):
+            values = _values(ds, n)
+            mean = np.nanmean(values, axis=0) if values.shape[0] else values[0]
+            sd = np.nanstd(values, axis=0, ddof=1) if values.shape[0] > 1 else None
+            cells = [
+                _num(m) if sd is None else f"{_num(m)} +- {_num(d)}"
+                for m, d in zip(mean, mean if sd is None else sd, strict=True)
+            ]
+            unit = "" if sd is None else f" (mean +- sd of {values.shape[0]})"
+            columns.append((label + unit, cells))
     if seeing is not None and columns:
-        rows = [[_num(s), *(_num(col[i]) for _, col in columns)] for i, s in enumerate(seeing)]
+        rows = [[_num(s), *(col[i] for _, col in columns)] for i, s in enumerate(seeing)]
         out.append("  per seeing:")
         out.append(_table(["seeing [arcsec]", *(label for label, _ in columns)], rows, "    "))
 
     if "done" in names and "strehl" in names:
         done = np.asarray(ds["done"].values, dtype=bool)
-        out.append(
-            f"  sweep done: {done.sum()} of {done.size} (seeing, defocus) tasks "
-            f"({100 * done.mean():.0f} %)"
-        )
+        if ds["done"].dims[:1] == ("realization",):
+            out.append(
+                f"  sweep done: realisation 0 {done[0].sum()} of {done[0].size} (seeing, "
+                f"defocus) tasks ({100 * done[0].mean():.0f} %); the other "
+                f"{done.shape[0] - 1} realisations {done[1:].sum()} tasks (defocus windows)"
+            )
+        else:
+            out.append(
+                f"  sweep done: {done.sum()} of {done.size} (seeing, defocus) tasks "
+                f"({100 * done.mean():.0f} %)"
+            )
     if "diverged" in names:
         diverged = np.asarray(ds["diverged"].values, dtype=bool)
         out.append(f"  diverged loops: {diverged.sum()} of {diverged.size}")
-    if "strehl" in names and ds["strehl"].dims == ("seeing", "defocus", "gain"):
+    strehl_dims = ds["strehl"].dims if "strehl" in names else ()
+    if strehl_dims in (("seeing", "defocus", "gain"), ("realization", "seeing", "defocus", "gain")):
         strehl = _values(ds, "strehl")
+        if strehl.ndim == 4:
+            strehl = strehl[0]  # realisation 0: the whole grid
         defocus, gain = _values(ds, "defocus"), _values(ds, "gain")
         rows = []
         for i, s in enumerate(_values(ds, "seeing")):
@@ -207,7 +239,8 @@ def _key_numbers(ds: xr.Dataset) -> list[str]:
             best = int(np.nanargmax(flat))
             j, k = np.unravel_index(best, strehl.shape[1:])
             rows.append([_num(s), _num(flat[best]), _num(defocus[j]), _num(gain[k])])
-        out.append("  best point per seeing (over the finished loops):")
+        which = " of realisation 0" if len(strehl_dims) == 4 else ""
+        out.append(f"  best point per seeing{which} (over the finished loops):")
         out.append(_table(["seeing [arcsec]", "Strehl", "l [m]", "g"], rows, "    "))
 
     if "modes_kept" in names and ds["modes_kept"].dims == ("defocus",):

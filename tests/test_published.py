@@ -1,0 +1,26 @@
+"""The published paper-scale run (published/paper) replayed with the code at hand.
+
+A few loops of the published sweep, picked at random among the cheapest Fresnel grid on
+every run, are recomputed from the published configuration and compared with the
+published values: bit for bit where the code (package tree), the kind of CPU and the FFT
+plans are those of the run, else within :data:`curvao.replay.CROSS_MACHINE_RTOL`. The test
+is skipped until the run directory holds its sweep store.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from curvao.replay import replay_sweep, verify
+
+RUN = Path(__file__).resolve().parents[1] / "published" / "paper"
+
+
+@pytest.mark.slow
+def test_published_sweep_replays():
+    if not (RUN / "sweep.zarr").exists():
+        pytest.skip(f"no published sweep yet ({RUN / 'sweep.zarr'}; see docs/publishing.md)")
+    loops, exact = replay_sweep(RUN, tasks=2, gains_per_task=4)
+    print(verify(loops, exact))
