@@ -109,5 +109,13 @@ def test_replay_reproduces_published_loops_and_catches_an_altered_value(kept_run
     )
     with pytest.raises(AssertionError, match=r"1 of \d+ replayed loops differ"):
         verify(again, exact=True)
-    # an alteration below the cross-machine tolerance passes only the tolerant check
+    # an alteration below the cross-machine tolerance passes only the tolerant check ...
     verify(again, exact=False)
+    # ... and one above it fails both
+    altered["strehl"].values[a, i, j, k] *= 1 + 1e-2
+    write_store(altered, tmp_path / "altered2.zarr")
+    third, _ = replay_sweep(
+        run_dir, tasks=2, gains_per_task=4, seed=3, sweep=open_store(tmp_path / "altered2.zarr")
+    )
+    with pytest.raises(AssertionError, match="relative"):
+        verify(third, exact=False)

@@ -28,10 +28,10 @@ from .origin import source_identity
 
 __all__ = ["CROSS_MACHINE_RTOL", "Replayed", "replay_sweep", "verify"]
 
-#: Relative tolerance of a replay that cannot be bit for bit (other CPU, other FFT plans).
-#: Measured on the paper's system by running sweep tasks with two FFT back ends whose
-#: transforms differ in rounding (pyFFTW and scipy.fft): see docs/publishing.md.
-CROSS_MACHINE_RTOL = 2e-3
+#: Relative tolerance of a replay that cannot be bit for bit (other CPU, other FFT plans):
+#: ten times the largest difference (4.8e-5) measured between the two FFT back ends on 16
+#: loops of the paper's system (benchmarks/replay_tolerance.py; docs/publishing.md).
+CROSS_MACHINE_RTOL = 5e-4
 
 COMPARED = ("strehl", "residual_rms", "dm_phase_variance")
 REPO_CONFIG = Path(__file__).resolve().parents[2] / "config" / "config.yaml"
