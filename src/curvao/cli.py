@@ -22,6 +22,7 @@ import numpy as np
 from . import __version__
 from .bank import make_bank_entry, select_defocus
 from .config import ConfigError, load_config, stage_hash
+from .store import StoreIntegrityError
 from .system import System, make_system_dataset
 
 
@@ -51,15 +52,17 @@ def _load_system(results: Path, cfg: dict, log) -> System:
     """The stored system if it matches ``cfg``, else one built in memory.
 
     The command never writes into ``results/``: the stores belong to the
-    Snakemake pipeline, which tracks how they were made.
+    Snakemake pipeline, which tracks how they were made. A store it uses is checked
+    against its checksums first (:class:`curvao.store.StoreIntegrityError` otherwise).
     """
-    from .store import open_store
+    from .store import check_store, open_store
 
     path = results / "system.zarr"
     want = stage_hash(cfg, "system")
     if path.exists():
-        ds = open_store(path)
+        ds = open_store(path, verify=False)
         if ds.attrs.get("stage_hash") == want:
+            check_store(path)
             return System.from_dataset(ds.load(), cfg)
         log(
             f"{path} was built from another configuration (hash {ds.attrs.get('stage_hash')}, "
@@ -71,12 +74,13 @@ def _load_system(results: Path, cfg: dict, log) -> System:
 
 
 def _command_matrix(results: Path, system: System, cfg: dict, defocus: float, log) -> np.ndarray:
-    from .store import open_store
+    from .store import check_store, open_store
 
     path = results / "bank.zarr"
     if path.exists():
-        bank = open_store(path)
+        bank = open_store(path, verify=False)
         if bank.attrs.get("stage_hash") == stage_hash(cfg, "bank"):
+            check_store(path)
             try:
                 return np.asarray(select_defocus(bank, defocus)["command_matrix"].values)
             except KeyError as err:
@@ -124,8 +128,12 @@ def cmd_loop(args: argparse.Namespace) -> int:
             print(f"curvao: {msg}", file=sys.stderr)
 
     results = Path(args.results)
-    system = _load_system(results, run_cfg, log)
-    cmat = _command_matrix(results, system, run_cfg, args.defocus, log)
+    try:
+        system = _load_system(results, run_cfg, log)
+        cmat = _command_matrix(results, system, run_cfg, args.defocus, log)
+    except StoreIntegrityError as err:
+        print(f"curvao: {err}", file=sys.stderr)
+        return 2
     sensor = system.sensor(args.defocus)
     n_it = int(run_cfg["loop"]["iterations"])
     log(
@@ -177,7 +185,7 @@ def cmd_show(args: argparse.Namespace) -> int:
     """Print a readable summary of a store, or the values of one of its variables."""
     from .show import run
 
-    return run(args.store, args.var)
+    return run(args.store, args.var, verify=args.verify)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -206,6 +214,11 @@ def build_parser() -> argparse.ArgumentParser:
     sp = sub.add_parser("show", help="print a readable summary of a curvao store")
     sp.add_argument("store", metavar="STORE", help="a Zarr store, e.g. results/fits.zarr")
     sp.add_argument("--var", metavar="NAME", help="print the values of this variable instead")
+    sp.add_argument(
+        "--verify",
+        action="store_true",
+        help="only check the store against its checksums (exit status 1 if they do not match)",
+    )
     sp.set_defaults(func=cmd_show)
     return p
 

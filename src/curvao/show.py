@@ -4,7 +4,12 @@
 and units, every variable with its dimensions, units, long name and range, and the key
 numbers of the known stores (sweep completion and best points, theta50, l0 and k2, modes
 kept per defocus). :func:`format_variable` prints the values of one variable. :func:`run`
-is the command behind ``curvao show STORE [--var NAME]``.
+is the command behind ``curvao show STORE [--var NAME] [--verify]``.
+
+Every store is checked against the checksums recorded when it was written
+(:func:`curvao.store.verify_store`): the summary says whether they match, a damaged store
+is flagged (its damaged variables are listed, not summarised) and ``--verify`` prints the
+check alone.
 
 Statistics are NaN-aware: NaN marks values not computed yet (an unfinished sweep), so
 ranges are over the finite values and the NaN count is given separately.
@@ -16,11 +21,14 @@ import math
 import sys
 import textwrap
 from collections.abc import Sequence
-from typing import TextIO
+from typing import TYPE_CHECKING, TextIO
 
 import dask
 import numpy as np
 import xarray as xr
+
+if TYPE_CHECKING:
+    from .store import Verification
 
 __all__ = ["format_variable", "run", "summarize"]
 
@@ -125,8 +133,19 @@ def _provenance(ds: xr.Dataset) -> list[str]:
     return textwrap.wrap("provenance: " + ", ".join(parts), 96, subsequent_indent="  ")
 
 
+def _integrity(found: Verification) -> list[str]:
+    if found.ok:
+        return [f"integrity: checksums of {found.checked} arrays and of the attributes match"]
+    if found.status == "unchecked":
+        return ["integrity: NOT CHECKED, the store records no checksums (see the warning)"]
+    lines = ["integrity: DAMAGED (this summary leaves the damaged variables out)"]
+    return lines + [f"  {problem}" for problem in found.problems]
+
+
 def _other_attrs(ds: xr.Dataset) -> list[str]:
-    rest = {k: v for k, v in ds.attrs.items() if k not in _PROVENANCE}
+    from .store import CHECKSUMS_ATTR
+
+    rest = {k: v for k, v in ds.attrs.items() if k not in (*_PROVENANCE, CHECKSUMS_ATTR)}
     if not rest:
         return []
     lines = ["attributes"]
@@ -221,7 +240,7 @@ def _key_numbers(ds: xr.Dataset) -> list[str]:
     return ["key numbers", *out] if out else []
 
 
-def summarize(ds: xr.Dataset, path: str) -> str:
+def summarize(ds: xr.Dataset, path: str, integrity: Verification | None = None) -> str:
     """A readable text summary of a curvao store.
 
     Parameters
@@ -230,6 +249,9 @@ def summarize(ds: xr.Dataset, path: str) -> str:
         The store's dataset (lazy or loaded), e.g. from :func:`curvao.store.open_store`.
     path : str
         Path shown in the first line.
+    integrity : curvao.store.Verification, optional
+        What :func:`curvao.store.verify_store` found: reported after the provenance, and
+        the variables it found damaged are listed without being read.
 
     Returns
     -------
@@ -243,6 +265,10 @@ def summarize(ds: xr.Dataset, path: str) -> str:
         ``sweep.zarr``; modes kept per defocus of ``bank.zarr``).
     """
     lines = [f"{path}  (curvao store, stage {ds.attrs.get('stage', '?')!r})", *_provenance(ds)]
+    if integrity is not None:
+        lines += _integrity(integrity)
+        damaged = [name for name in integrity.damaged if name in ds.variables]
+        ds = ds.drop_vars(damaged)
 
     lines.append("dimensions")
     dim_rows = []
@@ -344,7 +370,11 @@ def format_variable(ds: xr.Dataset, name: str, full_size: int = FULL_PRINT_SIZE)
 
 
 def run(
-    path: str, var: str | None = None, out: TextIO | None = None, err: TextIO | None = None
+    path: str,
+    var: str | None = None,
+    out: TextIO | None = None,
+    err: TextIO | None = None,
+    verify: bool = False,
 ) -> int:
     """``curvao show``: print the summary of a store, or one variable's values.
 
@@ -356,25 +386,37 @@ def run(
         Print this variable's values instead of the summary.
     out, err : text streams, optional
         Where the text and the error messages go (default: standard output and error).
+    verify : bool
+        Only check the store against its checksums and print what was found.
 
     Returns
     -------
     int
-        Exit status: 0, or 2 if the path is missing, is not a curvao store, or has no
-        variable ``var``.
+        Exit status: 0; 1 if the store is damaged (or, with ``verify``, records no
+        checksums); 2 if the path is missing, is not a curvao store, or has no variable
+        ``var``.
     """
-    from .store import open_store
+    from .store import open_store, verify_store
 
     out = sys.stdout if out is None else out
     err = sys.stderr if err is None else err
     try:
-        ds = open_store(path)
+        ds = open_store(path, verify=False)
+        found = verify_store(path)
     except (FileNotFoundError, ValueError) as error:
         print(f"curvao show: {error}", file=err)
         return 2
     try:
+        if verify:
+            print(found.message(), file=out if found.ok else err)
+            return 0 if found.ok else 1
+        if not found.ok:
+            print(f"curvao show: warning: {found.message()}", file=err)
         if var is None:
-            out.write(summarize(ds, str(path)))
+            out.write(summarize(ds, str(path), found))
+        elif var in found.damaged:
+            print(f"curvao show: {found.message()}", file=err)
+            return 1
         else:
             out.write(format_variable(ds, var))
     except KeyError as error:
@@ -382,4 +424,4 @@ def run(
         return 2
     finally:
         ds.close()
-    return 0
+    return 1 if found.status == "damaged" else 0
