@@ -18,6 +18,7 @@ from curvao.config import (
     stage_hash,
     validate_config,
 )
+from curvao.snakehooks import on_start
 from curvao.system import fresnel_grids
 
 
@@ -35,6 +36,12 @@ except ConfigError as err:
 HASH = {stage: stage_hash(config, stage) for stage in ("system", "calibration", "bank", "sweep", "longexposure", "fits", "k3", "adaptive")}
 DEFOCUS_LABELS = [defocus_label(value) for value in defocus_values(config)]
 FRESNEL_GRIDS = sorted(set(fresnel_grids(config).values()))
+
+
+# Ctrl-C or SIGTERM to snakemake stops the running jobs (Snakemake alone would wait for
+# them to finish), and backups left by interrupted jobs are cleared (curvao.snakehooks).
+onstart:
+    on_start(workflow)
 
 
 include: "workflow/rules/system.smk"

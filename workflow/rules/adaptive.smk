@@ -40,7 +40,7 @@ rule k3:
         bank="results/bank.zarr",
         fits="results/fits.zarr",
     output:
-        directory("results/k3.zarr"),
+        update(directory("results/k3.zarr")),
     params:
         config_hash=HASH["k3"],
     log:
@@ -58,7 +58,7 @@ rule adaptive:
         k3="results/k3.zarr",
         seeing_files=adaptive_seeing_files,
     output:
-        directory("results/adaptive.zarr"),
+        update(directory("results/adaptive.zarr")),
     params:
         config_hash=HASH["adaptive"],
     log:

@@ -1,4 +1,8 @@
 # Stage 2: the command-matrix bank, one interaction/command matrix per defocus distance.
+#
+# Every store output here and in the other rule files is flagged update(): Snakemake keeps
+# the previous store while its job runs (the scripts replace it atomically at the end) and
+# puts back its copy from .snakemake/backups/ if the job fails.
 
 
 wildcard_constraints:
@@ -8,10 +12,13 @@ wildcard_constraints:
 rule bank_entry:
     input:
         system="results/system.zarr",
-        # only its existence orders the jobs: new plans change no matrix
-        plans=ancient("results/fft_plans.json"),
+        # orders the jobs: the FFTs are planned alone before the bank needs them. A plain
+        # input, not ancient(): with ancient(), Snakemake 9 skips every job after a rerun
+        # fft_plans job (e.g. --rerun-incomplete after an interrupted fft_plans) even
+        # where its output is missing. Rerunning fft_plans therefore rebuilds the bank.
+        plans="results/fft_plans.json",
     output:
-        directory("results/bank/defocus_{defocus}.zarr"),
+        update(directory("results/bank/defocus_{defocus}.zarr")),
     params:
         config_hash=HASH["calibration"],
     log:
@@ -25,7 +32,7 @@ rule bank:
     input:
         expand("results/bank/defocus_{defocus}.zarr", defocus=DEFOCUS_LABELS),
     output:
-        directory("results/bank.zarr"),
+        update(directory("results/bank.zarr")),
     params:
         config_hash=HASH["bank"],
     log:

@@ -9,7 +9,7 @@ rule fft_plans:
     input:
         system="results/system.zarr",
     output:
-        "results/fft_plans.json",
+        update("results/fft_plans.json"),
     params:
         grids=FRESNEL_GRIDS,
     log:

@@ -7,7 +7,7 @@ rule fits:
         sweep="results/sweep.zarr",
         longexposure="results/longexposure.zarr",
     output:
-        directory("results/fits.zarr"),
+        update(directory("results/fits.zarr")),
     params:
         config_hash=HASH["fits"],
     log:

@@ -6,7 +6,7 @@ rule longexposure:
     input:
         system="results/system.zarr",
     output:
-        directory("results/longexposure.zarr"),
+        update(directory("results/longexposure.zarr")),
     params:
         config_hash=HASH["longexposure"],
     log:

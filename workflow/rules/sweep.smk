@@ -22,7 +22,7 @@ if config["sweep"].get("split", "none") == "seeing":
             system="results/system.zarr",
             bank="results/bank.zarr",
         output:
-            directory("results/sweep/seeing_{seeing}.zarr"),
+            update(directory("results/sweep/seeing_{seeing}.zarr")),
         params:
             config_hash=HASH["sweep"],
             work="results/work/sweep/seeing_{seeing}.zarr",
@@ -39,7 +39,7 @@ if config["sweep"].get("split", "none") == "seeing":
         input:
             expand("results/sweep/seeing_{seeing}.zarr", seeing=SWEEP_PARTS),
         output:
-            directory("results/sweep.zarr"),
+            update(directory("results/sweep.zarr")),
         params:
             config_hash=HASH["sweep"],
         log:
@@ -55,7 +55,7 @@ else:
             system="results/system.zarr",
             bank="results/bank.zarr",
         output:
-            directory("results/sweep.zarr"),
+            update(directory("results/sweep.zarr")),
         params:
             config_hash=HASH["sweep"],
             work="results/work/sweep.zarr",

@@ -3,7 +3,7 @@
 
 rule system:
     output:
-        directory("results/system.zarr"),
+        update(directory("results/system.zarr")),
     params:
         config_hash=HASH["system"],
     log:
