@@ -7,9 +7,11 @@
 # Extra --configfile files are merged onto config/config.yaml; the merged configuration is
 # validated before any job runs. Outputs go under the working directory (results/, logs/).
 
+import sys
 from pathlib import Path
 
 from snakemake.exceptions import WorkflowError
+from snakemake_interface_executor_plugins.settings import ExecMode
 
 from curvao.config import (
     ConfigError,
@@ -18,7 +20,7 @@ from curvao.config import (
     stage_hash,
     validate_config,
 )
-from curvao.snakehooks import on_start
+from curvao.snakehooks import on_start, store_warnings
 from curvao.system import fresnel_grids
 
 
@@ -38,8 +40,17 @@ DEFOCUS_LABELS = [defocus_label(value) for value in defocus_values(config)]
 FRESNEL_GRIDS = sorted(set(fresnel_grids(config).values()))
 
 
-# Ctrl-C or SIGTERM to snakemake stops the running jobs (Snakemake alone would wait for
-# them to finish), and backups left by interrupted jobs are cleared (curvao.snakehooks).
+# Stores that differ from their checksums, or have none, are named when Snakemake starts
+# (it judges stores by their modification times only). Ctrl-C or SIGTERM to snakemake
+# stops the running jobs (Snakemake alone would wait for them to finish), and backups left
+# by interrupted jobs are cleared (curvao.snakehooks). Every store output is flagged
+# update(): Snakemake keeps the previous store while its job runs (the scripts replace it
+# atomically at the end) and puts its copy back if the job fails.
+if workflow.exec_mode == ExecMode.DEFAULT:
+    for line in store_warnings(Path("results")):
+        print(f"curvao: warning: {line}", file=sys.stderr)
+
+
 onstart:
     on_start(workflow)
 

@@ -119,7 +119,8 @@ def test_loop_refuses_bank_with_deleted_chunk(results, capsys):
     assert main(_loop(results)) == 2
     err = capsys.readouterr().err
     assert f"{results / 'bank.zarr'} is damaged" in err
-    assert "'command_matrix'" in err and "a chunk is missing or was changed" in err
+    rel = chunk.relative_to(results / "bank.zarr" / "command_matrix")
+    assert f"variable 'command_matrix': file {rel.as_posix()} is missing" in err
     assert f"snakemake -j2 --force {results / 'bank.zarr'}" in err
     assert "Traceback" not in err
 
@@ -132,7 +133,7 @@ def test_loop_refuses_truncated_chunk_naming_the_variable(results, capsys):
     err = capsys.readouterr().err
     assert f"{results / 'system.zarr'} is damaged" in err
     assert "variable 'influence': a chunk cannot be decoded" in err
-    assert len(err.splitlines()) <= 4, err
+    assert len(err.splitlines()) <= 5, err
     with pytest.raises(store.StoreIntegrityError, match="'influence'"):
         store.open_store(results / "system.zarr")
 
@@ -169,10 +170,7 @@ def test_store_without_checksums_is_refused_for_computation_and_warned_in_show(r
     """Stores written before checksums were recorded: an error for computation, a warning
     in ``curvao show``."""
     path = results / "bank.zarr"
-    meta = path / "zarr.json"
-    doc = json.loads(meta.read_text())
-    del doc["attributes"][store.CHECKSUMS_ATTR]
-    meta.write_text(json.dumps(doc))
+    _drop_checksums(path)
     with pytest.raises(store.StoreIntegrityError, match="written before curvao recorded"):
         store.open_store(path)
     assert main(_loop(results)) == 2
@@ -181,6 +179,43 @@ def test_store_without_checksums_is_refused_for_computation_and_warned_in_show(r
     captured = capsys.readouterr()
     assert "integrity: NOT CHECKED" in captured.out
     assert "warning" in captured.err and "Rebuild it" in captured.err
+
+
+def _drop_checksums(path: Path) -> None:
+    meta = path / "zarr.json"
+    doc = json.loads(meta.read_text())
+    del doc["attributes"][store.CHECKSUMS_ATTR]
+    meta.write_text(json.dumps(doc))
+
+
+def test_seal_records_checksums_in_an_older_store_keeping_its_time(results, capsys):
+    path = results / "system.zarr"
+    _drop_checksums(path)
+    for p in (path / "zarr.json", path):
+        os.utime(p, (1.0e9, 1.0e9))
+    assert main(["seal", str(path)]) == 0
+    assert "sealed" in capsys.readouterr().out
+    assert store.open_store(path).attrs["stage"] == "system"
+    assert os.stat(path).st_mtime == os.stat(path / "zarr.json").st_mtime == 1.0e9
+    assert main(["seal", str(path)]) == 2  # a store with checksums is rebuilt, not sealed
+    assert "already records checksums" in capsys.readouterr().err
+
+
+def test_snakemake_start_names_damaged_and_unchecked_stores(results):
+    """Snakemake judges stores by their times only: it saw nothing to do."""
+    from curvao.snakehooks import store_warnings
+
+    assert store_warnings(results) == []
+    (chunk,) = _chunks(results / "bank.zarr" / "command_matrix")
+    chunk.unlink()
+    _edit_attribute(results / "system.zarr", "seed", 7)
+    _drop_checksums(results / "bank" / "defocus_1.000.zarr")
+    (results / "work" / "sweep.zarr").mkdir(parents=True)  # work stores are not looked at
+    text = "\n".join(store_warnings(results))
+    assert f"{results / 'bank.zarr'} is damaged" in text and "'command_matrix'" in text
+    assert f"{results / 'system.zarr'} is damaged" in text and "'seed'" in text
+    assert "1 stores record no checksums" in text and "defocus_1.000.zarr" in text
+    assert "work" not in text
 
 
 def test_check_store_sees_damage_after_an_earlier_check(results):
@@ -246,20 +281,28 @@ def test_failed_rerun_keeps_the_previous_store(workdir):
     assert bank.is_dir(), _report(proc)
     assert _tree(bank) == before
     text = proc.stdout + proc.stderr
-    assert "results/bank/defocus_0.500.zarr is damaged" in text, _report(proc)
+    assert "curvao: warning: results/bank/defocus_0.500.zarr is damaged" in text  # at start
+    assert "input store results/bank/defocus_0.500.zarr is damaged" in text, _report(proc)
     assert "'command_matrix'" in text
     assert "snakemake -j2 --force results/bank/defocus_0.500.zarr" in text
     assert store.verify_store(bank).ok
 
 
+def _as_in_a_terminal() -> None:
+    # a test run in the background may have SIGINT ignored, which children inherit
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _start(workdir: Path, log: Path, *args: str) -> subprocess.Popen:
-    """snakemake in a session of its own (so its descendants can be found), output to ``log``."""
+    """snakemake in a session of its own (so its descendants can be found), output to
+    ``log``, with SIGINT and SIGTERM handled as in a terminal."""
     with open(log, "w") as out:
         return subprocess.Popen(
             _snakemake_cmd(workdir, *args),
             stdout=out,
             stderr=subprocess.STDOUT,
             start_new_session=True,
+            preexec_fn=_as_in_a_terminal,
         )
 
 
@@ -280,6 +323,7 @@ def _resume(workdir: Path, *args: str) -> subprocess.CompletedProcess:
     return proc
 
 
+@pytest.mark.slow
 def test_recovery_after_interrupted_fft_plans_reaches_the_end(workdir):
     """Ctrl-C during ``fft_plans``, then the suggested recovery: it ran fft_plans only,
     said "1 of 1 steps (100%) done" and stopped (``ancient()`` input of the bank)."""

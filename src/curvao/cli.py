@@ -1,5 +1,6 @@
 """Command-line interface: ``curvao loop`` runs one closed loop on the stored system;
-``curvao show`` prints a summary of a store."""
+``curvao show`` prints a summary of a store; ``curvao seal`` records checksums in stores
+written before curvao recorded them."""
 
 from __future__ import annotations
 
@@ -188,6 +189,23 @@ def cmd_show(args: argparse.Namespace) -> int:
     return run(args.store, args.var, verify=args.verify)
 
 
+def cmd_seal(args: argparse.Namespace) -> int:
+    """Record checksums in stores written before curvao recorded them."""
+    from .store import open_store, seal_store
+
+    status = 0
+    for path in args.stores:
+        try:
+            open_store(path, verify=False).close()  # a curvao store at all?
+            found = seal_store(path)
+        except (FileNotFoundError, ValueError) as err:
+            print(f"curvao seal: {err}", file=sys.stderr)
+            status = 2
+            continue
+        print(f"sealed {found.message()}")
+    return status
+
+
 def build_parser() -> argparse.ArgumentParser:
     """Argument parser of the ``curvao`` command."""
     p = argparse.ArgumentParser(prog="curvao", description=__doc__)
@@ -220,6 +238,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="only check the store against its checksums (exit status 1 if they do not match)",
     )
     sp.set_defaults(func=cmd_show)
+    zp = sub.add_parser(
+        "seal",
+        help="record checksums in stores written before curvao recorded them (stores you trust)",
+    )
+    zp.add_argument("stores", nargs="+", metavar="STORE", help="a Zarr store without checksums")
+    zp.set_defaults(func=cmd_seal)
     return p
 
 

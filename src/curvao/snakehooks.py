@@ -1,5 +1,11 @@
-"""What curvao's Snakefile adds to a Snakemake run: stopping jobs on a signal, and the
-backups Snakemake keeps of the stores a job replaces.
+"""What curvao's Snakefile adds to a Snakemake run: a look at the stores, stopping jobs
+on a signal, and the backups Snakemake keeps of the stores a job replaces.
+
+Stores. Snakemake judges a store by its modification time only, so it sees nothing to do
+where a chunk was deleted or an attribute edited. :func:`store_warnings` compares every
+store under ``results/`` with its recorded checksums (attributes and file listing only,
+in milliseconds) when Snakemake starts, and warns about those that differ or have none;
+the rules themselves check their inputs in full before computing.
 
 Stopping. On Ctrl-C or SIGTERM, Snakemake stops starting jobs but waits for the running
 ones to finish, and it sends them nothing; a terminal's Ctrl-C reaches them only because
@@ -120,6 +126,38 @@ def settle_backups(backups: Path, workdir: Path) -> list[str]:
                 done.append(f"{target.relative_to(workdir)} was missing: restored from its backup")
         dirs[:] = [d for d in dirs if not d.endswith(".zarr")]
     return done
+
+
+def store_warnings(results: Path) -> list[str]:
+    """Warnings about the stores under ``results`` (work stores aside) that are damaged
+    (:func:`curvao.integrity.quick_check`) or record no checksums."""
+    from .integrity import quick_check
+
+    lines: list[str] = []
+    unchecked: list[str] = []
+    for root, dirs, _ in os.walk(results):
+        top = Path(root) == results
+        dirs[:] = sorted(d for d in dirs if not d.startswith(".") and not (top and d == "work"))
+        for name in [d for d in dirs if d.endswith(".zarr")]:
+            path = Path(root, name)
+            try:
+                found = quick_check(path)
+            except (OSError, ValueError) as err:
+                lines.append(f"{path} cannot be read as a store: {err}")
+                continue
+            if found.status == "unchecked":
+                unchecked.append(str(path))
+            elif not found.ok:
+                lines.append(found.message())
+        dirs[:] = [d for d in dirs if not d.endswith(".zarr")]
+    if unchecked:
+        shown = ", ".join(unchecked[:4]) + (", ..." if len(unchecked) > 4 else "")
+        lines.append(
+            f"{len(unchecked)} stores record no checksums (written before curvao recorded "
+            f"them): {shown}. The rules that read them will stop; rebuild them (snakemake -j2 "
+            "--force STORE), or record checksums in those you trust: curvao seal STORE..."
+        )
+    return lines
 
 
 def on_start(workflow) -> None:

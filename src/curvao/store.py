@@ -8,13 +8,11 @@ tell which configuration produced them.
 Writes are atomic: a store is written to a hidden temporary sibling directory and renamed
 into place when complete, so a reader never sees a half-written store.
 
-Stores are checked: :func:`write_store` records, in the attribute ``curvao_checksums``, a
-SHA-256 digest of every array's decoded values (with its data type and shape), of every
-array's metadata (dimensions, fill value, attributes) and of each attribute of the store.
-:func:`open_store` verifies them before handing the store out, so a missing or damaged
-chunk (which Zarr would read as the fill value, or fail to decode) and an edited attribute
-stop the reader with a message naming the store, what differs and how to rebuild it
-(:func:`verify_store` gives the findings without raising).
+Stores are checked: :func:`write_store` records checksums of every array and attribute
+(:mod:`curvao.integrity`) and :func:`open_store` verifies them before handing the store
+out, so a missing or damaged chunk (which Zarr would read as the fill value, or fail to
+decode) and an edited attribute stop the reader with a message naming the store, what
+differs and how to rebuild it.
 
 Zarr runs an asyncio event loop in a background thread; do not ``fork`` a process after
 using this module (spawn subprocesses instead).
@@ -24,13 +22,10 @@ from __future__ import annotations
 
 import ctypes
 import datetime as _dt
-import hashlib
-import json
 import os
 import shutil
 import uuid
 import warnings
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -42,6 +37,17 @@ import zarr.errors
 
 import curvao
 from curvao.config import config_hash, stage_hash
+from curvao.integrity import (
+    CHECKSUMS_ATTR,
+    StoreIntegrityError,
+    Verification,
+    check_store,
+    quick_check,
+    rebuild_hint,
+    record_checksums,
+    seal_store,
+    verify_store,
+)
 
 __all__ = [
     "CHECKSUMS_ATTR",
@@ -51,7 +57,9 @@ __all__ = [
     "check_store",
     "open_store",
     "provenance",
+    "quick_check",
     "rebuild_hint",
+    "seal_store",
     "verify_store",
     "write_store",
 ]
@@ -63,11 +71,6 @@ PROVENANCE_KEYS = ("curvao_version", "config_hash", "seed", "created_utc", "stag
 CONSOLIDATED = True
 
 _ZARR_FORMAT = 3
-
-#: Store attribute holding the checksums written by :func:`write_store`.
-CHECKSUMS_ATTR = "curvao_checksums"
-
-_ALGORITHM = "sha256"
 
 
 def provenance(cfg: dict, stage: str = "all") -> dict:
@@ -240,293 +243,11 @@ def write_store(ds: xr.Dataset, path: str | os.PathLike) -> None:
                 consolidated=CONSOLIDATED,
                 encoding=encoding,
             )
-            _seal(tmp)
+            record_checksums(tmp)
         _move_into_place(tmp, path)
     finally:
         if tmp.exists():
             shutil.rmtree(tmp, ignore_errors=True)
-
-
-# ---------------------------------------------------------------------------
-# checksums
-
-
-def _canonical(value: Any) -> bytes:
-    """A stable byte form of a JSON-like value (sorted keys, no spaces; NaN as ``NaN``)."""
-    return json.dumps(value, sort_keys=True, separators=(",", ":"), default=str).encode()
-
-
-def _digest(*parts: bytes) -> str:
-    h = hashlib.new(_ALGORITHM)
-    for part in parts:
-        h.update(part)
-    return h.hexdigest()
-
-
-def _values_digest(arr: zarr.Array) -> str:
-    """Digest of an array's decoded values, data type and shape, read chunk row by row.
-
-    Raises whatever the codecs raise for a chunk that cannot be decoded.
-    """
-    h = hashlib.new(_ALGORITHM)
-    h.update(_canonical([str(arr.dtype), list(arr.shape)]))
-    if arr.ndim == 0 or arr.shape[0] == 0:
-        blocks = [np.asarray(arr[...])]
-    else:
-        step = max(int(arr.chunks[0]), 1)
-        blocks = (np.asarray(arr[i : i + step]) for i in range(0, arr.shape[0], step))
-    for block in blocks:
-        if block.dtype.kind in "OT":  # variable-length strings
-            h.update(_canonical([str(v) for v in block.ravel()]))
-        else:
-            h.update(np.ascontiguousarray(block).tobytes())
-    return h.hexdigest()
-
-
-def _metadata_digest(arr: zarr.Array) -> str:
-    """Digest of what a reader takes from an array's metadata besides its values."""
-    meta = {
-        "dims": list(arr.metadata.dimension_names or ()),
-        "fill_value": arr.metadata.fill_value,
-        "attributes": arr.attrs.asdict(),
-    }
-    return _digest(_canonical(meta))
-
-
-def _own_metadata_digest(path: Path, name: str) -> str | None:
-    """:func:`_metadata_digest` of an array from its own metadata file, which a reader that
-    skips the consolidated metadata (``xarray.open_zarr(..., consolidated=False)``) sees."""
-    try:
-        return _metadata_digest(zarr.open_array(str(path), path=name, mode="r"))
-    except (zarr.errors.BaseZarrError, KeyError, ValueError, OSError):
-        return None
-
-
-def _open_consolidated(path: Path) -> zarr.Group:
-    return zarr.open_group(str(path), mode="r", use_consolidated=True)
-
-
-def _store_attrs(group: zarr.Group) -> dict:
-    return {k: v for k, v in group.attrs.asdict().items() if k != CHECKSUMS_ATTR}
-
-
-def _checksums(path: Path) -> dict:
-    """The checksums of the store at ``path``, as :func:`write_store` records them."""
-    group = _open_consolidated(path)
-    arrays = dict(group.arrays())
-    return {
-        "algorithm": _ALGORITHM,
-        "values": {name: _values_digest(a) for name, a in sorted(arrays.items())},
-        "metadata": {name: _metadata_digest(a) for name, a in sorted(arrays.items())},
-        "attributes": {k: _digest(_canonical(v)) for k, v in sorted(_store_attrs(group).items())},
-    }
-
-
-def _seal(path: Path) -> None:
-    """Compute the checksums of the (complete, not yet renamed) store and record them."""
-    sums = _checksums(path)
-    with warnings.catch_warnings():
-        warnings.filterwarnings(
-            "ignore", message="Consolidated metadata", category=zarr.errors.ZarrUserWarning
-        )
-        group = zarr.open_group(str(path), mode="r+", use_consolidated=False)
-        group.attrs[CHECKSUMS_ATTR] = sums
-        zarr.consolidate_metadata(str(path), zarr_format=_ZARR_FORMAT)
-
-
-def rebuild_hint(path: str | os.PathLike) -> str:
-    """How to rebuild the store at ``path`` with the pipeline (one sentence)."""
-    return (
-        f"Rebuild it: snakemake -j2 --force {path} (with the --configfile/--config options "
-        "of the run that made it), or delete it and run snakemake again."
-    )
-
-
-@dataclass(frozen=True)
-class Verification:
-    """What :func:`verify_store` found.
-
-    Attributes
-    ----------
-    path : str
-        The store, as given.
-    status : str
-        ``"ok"`` (every checksum matches), ``"damaged"`` (see ``problems``) or
-        ``"unchecked"`` (the store records no checksums: written by curvao before it
-        recorded them, or a sweep work store, which is written task by task).
-    problems : tuple of str
-        One sentence per finding (empty when ``status`` is ``"ok"``).
-    damaged : tuple of str
-        Variables whose values or metadata differ, or cannot be read.
-    checked : int
-        Variables whose values were checked.
-    """
-
-    path: str
-    status: str
-    problems: tuple[str, ...] = ()
-    damaged: tuple[str, ...] = ()
-    checked: int = 0
-
-    @property
-    def ok(self) -> bool:
-        return self.status == "ok"
-
-    def message(self) -> str:
-        """A message for the user: the findings and how to rebuild the store."""
-        if self.ok:
-            return f"{self.path}: checksums of {self.checked} arrays and the attributes match"
-        if self.status == "unchecked":
-            head = (
-                f"{self.path} has no checksums: it was written before curvao recorded them "
-                "(or is a sweep work store), so a missing chunk or an edited attribute would "
-                "go unnoticed."
-            )
-        else:
-            head = f"{self.path} is damaged:\n  " + "\n  ".join(self.problems)
-        return f"{head}\n{rebuild_hint(self.path)}"
-
-
-class StoreIntegrityError(ValueError):
-    """A store whose checksums do not match (or that has none) was opened for computation.
-
-    Attributes
-    ----------
-    verification : Verification
-    """
-
-    def __init__(self, verification: Verification):
-        super().__init__(verification.message())
-        self.verification = verification
-
-
-def _short(err: BaseException) -> str:
-    text = str(err).strip().splitlines()[0] if str(err).strip() else ""
-    text = text if len(text) <= 120 else text[:117] + "..."
-    return f"{type(err).__name__}: {text}" if text else type(err).__name__
-
-
-def verify_store(path: str | os.PathLike) -> Verification:
-    """Check a store against the checksums recorded when it was written.
-
-    Every array is read in full and decoded: about the cost of reading the store once
-    (0.5-0.7 s for the paper's system store, 80 x 237 x 237 float32 influence functions,
-    on a busy 2-core machine, where xarray takes 1.3-1.6 s to load it).
-
-    Parameters
-    ----------
-    path : str or os.PathLike
-        A store written by :func:`write_store`.
-
-    Returns
-    -------
-    Verification
-
-    Raises
-    ------
-    FileNotFoundError
-        If ``path`` does not exist.
-    ValueError
-        If ``path`` is not a Zarr group with consolidated metadata.
-    """
-    where = Path(path)
-    if not where.exists():
-        raise FileNotFoundError(f"curvao store not found: {path}")
-    try:
-        group = _open_consolidated(where)
-    except (zarr.errors.BaseZarrError, KeyError, ValueError, OSError) as err:
-        raise ValueError(f"{path} is not a Zarr store with consolidated metadata: {err}") from err
-    recorded = group.attrs.asdict().get(CHECKSUMS_ATTR)
-    if not isinstance(recorded, dict) or recorded.get("algorithm") != _ALGORITHM:
-        return Verification(str(path), "unchecked")
-    problems: list[str] = []
-    damaged: list[str] = []
-    want_attrs = recorded.get("attributes", {})
-    have_attrs = _store_attrs(group)
-    for key in sorted(set(want_attrs) | set(have_attrs)):
-        if key not in have_attrs:
-            problems.append(f"attribute {key!r} was removed after the store was written")
-        elif key not in want_attrs:
-            problems.append(f"attribute {key!r} was added after the store was written")
-        elif _digest(_canonical(have_attrs[key])) != want_attrs[key]:
-            problems.append(
-                f"attribute {key!r} differs from the value recorded when the store was written "
-                f"(now {_canonical(have_attrs[key]).decode()[:60]})"
-            )
-    arrays = dict(group.arrays())
-    want_values = recorded.get("values", {})
-    want_meta = recorded.get("metadata", {})
-    for name in sorted(set(want_values) | set(arrays)):
-        if name not in arrays:
-            problems.append(f"variable {name!r} is missing")
-            damaged.append(name)
-            continue
-        if name not in want_values:
-            problems.append(f"variable {name!r} was added after the store was written")
-            damaged.append(name)
-            continue
-        arr = arrays[name]
-        if {_metadata_digest(arr), _own_metadata_digest(where, name)} != {want_meta.get(name)}:
-            problems.append(
-                f"variable {name!r}: its metadata (dimensions, fill value or attributes such "
-                "as units) differ from those recorded when the store was written"
-            )
-            damaged.append(name)
-        try:
-            values = _values_digest(arr)
-        except Exception as err:  # a chunk the codecs cannot decode (truncated, overwritten)
-            problems.append(f"variable {name!r}: a chunk cannot be decoded ({_short(err)})")
-            damaged.append(name)
-            continue
-        if values != want_values[name]:
-            problems.append(
-                f"variable {name!r}: its values differ from the checksum recorded when the "
-                "store was written (a chunk is missing or was changed)"
-            )
-            if name not in damaged:
-                damaged.append(name)
-    status = "damaged" if problems else "ok"
-    return Verification(str(path), status, tuple(problems), tuple(damaged), len(want_values))
-
-
-#: Stores this process found intact, with the file listing they had then.
-_VERIFIED: dict[Path, tuple[tuple | None, Verification]] = {}
-
-
-def _fingerprint(path: Path) -> tuple:
-    """Name, size, modification time and inode of every file of a store."""
-    out = []
-    for root, _, files in os.walk(path):
-        for name in files:
-            st = os.stat(os.path.join(root, name))
-            out.append((os.path.relpath(os.path.join(root, name), path), st.st_size,
-                        st.st_mtime_ns, st.st_ino))  # fmt: skip
-    return tuple(sorted(out))
-
-
-def check_store(path: str | os.PathLike) -> Verification:
-    """:func:`verify_store`, raising unless every checksum matches.
-
-    A store this process has already found intact is not read again while none of its
-    files has changed (name, size, modification time), so a rule script that checks its
-    inputs and then opens them pays for one check.
-
-    Raises
-    ------
-    StoreIntegrityError
-        If the store is damaged or records no checksums (the message names the store, what
-        differs and the command that rebuilds it).
-    """
-    key = Path(path).absolute()
-    files = _fingerprint(key) if key.is_dir() else None
-    if key in _VERIFIED and _VERIFIED[key][0] == files:
-        return _VERIFIED[key][1]
-    found = verify_store(path)
-    if not found.ok:
-        _VERIFIED.pop(key, None)
-        raise StoreIntegrityError(found)
-    _VERIFIED[key] = (files, found)
-    return found
 
 
 def open_store(path: str | os.PathLike, verify: bool = True) -> xr.Dataset:

@@ -1,8 +1,4 @@
 # Stage 2: the command-matrix bank, one interaction/command matrix per defocus distance.
-#
-# Every store output here and in the other rule files is flagged update(): Snakemake keeps
-# the previous store while its job runs (the scripts replace it atomically at the end) and
-# puts back its copy from .snakemake/backups/ if the job fails.
 
 
 wildcard_constraints:
