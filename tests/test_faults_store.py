@@ -177,8 +177,20 @@ def test_store_without_checksums_is_refused_for_computation_and_warned_in_show(r
     assert "has no checksums" in capsys.readouterr().err
     assert main(["show", str(path)]) == 0
     captured = capsys.readouterr()
-    assert "integrity: NOT CHECKED" in captured.out
+    assert "integrity: not checked" in captured.out and "written before" in captured.out
     assert "warning" in captured.err and "Rebuild it" in captured.err
+
+
+def test_show_of_a_work_store_warns_of_nothing(cfg, tmp_path, capsys):
+    from curvao.sweep import open_or_create_work_store
+
+    work = tmp_path / "results" / "work" / "sweep.zarr"
+    open_or_create_work_store(work, cfg)
+    assert main(["show", str(work)]) == 0
+    captured = capsys.readouterr()
+    assert "integrity: not checked" in captured.out and "is a work store" in captured.out
+    assert captured.err == ""
+    assert main(["seal", str(work)]) == 2
 
 
 def _drop_checksums(path: Path) -> None:

@@ -21,6 +21,7 @@ import pytest
 import xarray as xr
 
 from curvao.config import config_hash, load_config, stage_hash, sweep_axes
+from curvao.store import CHECKSUMS_ATTR
 from curvao.sweep import merge_parts, part_labels
 
 REPO = Path(__file__).resolve().parents[1]
@@ -98,10 +99,14 @@ def test_split_and_unsplit_stores_are_identical(runs, split_yaml):
     assert attrs_a["config_hash"] == config_hash(cfg_whole)
     assert attrs_b["config_hash"] == config_hash(cfg_split)
     assert attrs_a["stage_hash"] == attrs_b["stage_hash"] == stage_hash(cfg_whole, "sweep")
+    sums_a, sums_b = attrs_a.pop(CHECKSUMS_ATTR), attrs_b.pop(CHECKSUMS_ATTR)
     for key in ("created_utc", "config_hash"):
         attrs_a.pop(key)
         attrs_b.pop(key)
+        sums_a["attributes"].pop(key)
+        sums_b["attributes"].pop(key)
     assert attrs_a == attrs_b
+    assert sums_a == sums_b  # the same values, array metadata, files and other attributes
     # and as a user reads them
     xr.testing.assert_identical(
         xr.open_zarr(whole / TARGET).drop_attrs(deep=False),

@@ -38,6 +38,7 @@ __all__ = [
     "StoreIntegrityError",
     "Verification",
     "check_store",
+    "is_work_store",
     "quick_check",
     "rebuild_hint",
     "record_checksums",
@@ -166,6 +167,12 @@ def record_checksums(path: str | os.PathLike) -> None:
         zarr.consolidate_metadata(str(path), zarr_format=3)
 
 
+def is_work_store(path: str | os.PathLike) -> bool:
+    """True for a store in a ``work`` folder (``results/work/``): a sweep's work store,
+    written task by task, which records no checksums."""
+    return "work" in Path(path).absolute().parent.parts
+
+
 def rebuild_hint(path: str | os.PathLike) -> str:
     """How to rebuild the store at ``path`` with the pipeline (one sentence)."""
     return (
@@ -208,11 +215,16 @@ class Verification:
         """A message for the user: the findings and how to rebuild the store."""
         if self.ok:
             return f"{self.path}: checksums of {self.checked} arrays and the attributes match"
+        if self.status == "unchecked" and is_work_store(self.path):
+            return (
+                f"{self.path} is a work store: written task by task, it records no checksums "
+                "(its done flags say which tasks are finished)"
+            )
         if self.status == "unchecked":
             head = (
-                f"{self.path} has no checksums: it was written before curvao recorded them "
-                "(or is a sweep work store), so a missing chunk or an edited attribute would "
-                "go unnoticed. If you trust it as it is, `curvao seal` records them."
+                f"{self.path} has no checksums: it was written before curvao recorded them, "
+                "so a missing chunk or an edited attribute would go unnoticed. If you trust "
+                "it as it is, `curvao seal` records them."
             )
         else:
             shown = list(self.problems[:_SHOWN])
@@ -321,9 +333,9 @@ def quick_check(path: str | os.PathLike) -> Verification:
 def verify_store(path: str | os.PathLike) -> Verification:
     """Check a store against the checksums recorded when it was written.
 
-    Every array is read in full and decoded: about the cost of reading the store once
-    (0.5-0.7 s for the paper's system store, 80 x 237 x 237 float32 influence functions,
-    on a busy 2-core machine, where xarray takes 1.3-1.6 s to load it).
+    Every array is read in full and decoded: about the cost of loading the store (0.4-0.7 s
+    for the paper's system store, 80 x 237 x 237 float32 influence functions, on a busy
+    2-core machine; docs/integrity.md).
 
     Parameters
     ----------
@@ -440,6 +452,8 @@ def seal_store(path: str | os.PathLike) -> Verification:
         array cannot be decoded.
     """
     where, _, recorded = _recorded(path)
+    if is_work_store(where):
+        raise ValueError(f"{path} is a work store, written task by task: it is not sealed")
     if recorded is not None:
         raise ValueError(
             f"{path} already records checksums (`curvao show --verify {path}` checks them); "

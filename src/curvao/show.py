@@ -28,7 +28,7 @@ import numpy as np
 import xarray as xr
 
 if TYPE_CHECKING:
-    from .store import Verification
+    from .integrity import Verification
 
 __all__ = ["format_variable", "run", "summarize"]
 
@@ -137,7 +137,7 @@ def _integrity(found: Verification) -> list[str]:
     if found.ok:
         return [f"integrity: checksums of {found.checked} arrays and of the attributes match"]
     if found.status == "unchecked":
-        return ["integrity: NOT CHECKED, the store records no checksums (see the warning)"]
+        return [f"integrity: not checked: {found.message().splitlines()[0]}"]
     lines = ["integrity: DAMAGED (this summary leaves the damaged variables out)"]
     return lines + [f"  {problem}" for problem in found.problems]
 
@@ -396,6 +396,7 @@ def run(
         checksums); 2 if the path is missing, is not a curvao store, or has no variable
         ``var``.
     """
+    from .integrity import is_work_store
     from .store import open_store, verify_store
 
     out = sys.stdout if out is None else out
@@ -410,7 +411,7 @@ def run(
         if verify:
             print(found.message(), file=out if found.ok else err)
             return 0 if found.ok else 1
-        if not found.ok:
+        if not (found.ok or is_work_store(path)):
             print(f"curvao show: warning: {found.message()}", file=err)
         if var is None:
             out.write(summarize(ds, str(path), found))
