@@ -22,6 +22,7 @@ import xarray as xr
 
 from curvao.config import config_hash, load_config, sweep_axes
 from curvao.realizations import count as realization_count
+from curvao.store import CHECKSUMS_ATTR
 from curvao.sweep import merge_parts, part_labels
 from curvao.sweep_store import store_hash
 
@@ -110,10 +111,14 @@ def test_split_and_unsplit_stores_are_identical(runs, split_yaml):
     assert attrs_a["config_hash"] == config_hash(cfg_whole)
     assert attrs_b["config_hash"] == config_hash(cfg_split)
     assert attrs_a["stage_hash"] == attrs_b["stage_hash"] == store_hash(cfg_whole)
+    sums_a, sums_b = attrs_a.pop(CHECKSUMS_ATTR), attrs_b.pop(CHECKSUMS_ATTR)
     for key in ("created_utc", "config_hash"):
         attrs_a.pop(key)
         attrs_b.pop(key)
+        sums_a["attributes"].pop(key)
+        sums_b["attributes"].pop(key)
     assert attrs_a == attrs_b
+    assert sums_a == sums_b  # the same values, array metadata, files and other attributes
     # and as a user reads them
     xr.testing.assert_identical(
         xr.open_zarr(whole / TARGET).drop_attrs(deep=False),

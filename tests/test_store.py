@@ -180,8 +180,13 @@ def test_provenance(cfg):
     before = dt.datetime.now(dt.UTC).replace(microsecond=0)
     prov = store.provenance(cfg)
     after = dt.datetime.now(dt.UTC)
-    assert set(prov) == {*store.PROVENANCE_KEYS, "fft_backend"}
+    assert set(prov) == {
+        *store.PROVENANCE_KEYS, "fft_backend", "git_commit", "package_tree", "cpu_model"
+    }
     assert prov["fft_backend"].startswith(("pyfftw", "scipy.fft"))
+    # this test runs from a git checkout: the commit and the package's tree hash
+    assert len(prov["git_commit"]) == 40 and prov["package_tree"][:40].isalnum()
+    assert prov["cpu_model"]
     assert prov["curvao_version"] == curvao.__version__
     assert prov["config_hash"] == config_hash(cfg)
     assert prov["seed"] == cfg["seed"]

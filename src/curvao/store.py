@@ -8,6 +8,12 @@ tell which configuration produced them.
 Writes are atomic: a store is written to a hidden temporary sibling directory and renamed
 into place when complete, so a reader never sees a half-written store.
 
+Stores are checked: :func:`write_store` records checksums of every array and attribute
+(:mod:`curvao.integrity`) and :func:`open_store` verifies them before handing the store
+out, so a missing or damaged chunk (which Zarr would read as the fill value, or fail to
+decode) and an edited attribute stop the reader with a message naming the store, what
+differs and how to rebuild it.
+
 Zarr runs an asyncio event loop in a background thread; do not ``fork`` a process after
 using this module (spawn subprocesses instead).
 """
@@ -31,8 +37,32 @@ import zarr.errors
 
 import curvao
 from curvao.config import config_hash, stage_hash
+from curvao.integrity import (
+    CHECKSUMS_ATTR,
+    StoreIntegrityError,
+    Verification,
+    check_store,
+    quick_check,
+    rebuild_hint,
+    record_checksums,
+    seal_store,
+    verify_store,
+)
 
-__all__ = ["PROVENANCE_KEYS", "open_store", "provenance", "write_store"]
+__all__ = [
+    "CHECKSUMS_ATTR",
+    "PROVENANCE_KEYS",
+    "StoreIntegrityError",
+    "Verification",
+    "check_store",
+    "open_store",
+    "provenance",
+    "quick_check",
+    "rebuild_hint",
+    "seal_store",
+    "verify_store",
+    "write_store",
+]
 
 #: Attributes every curvao store carries.
 PROVENANCE_KEYS = ("curvao_version", "config_hash", "seed", "created_utc", "stage", "stage_hash")
@@ -188,7 +218,8 @@ def write_store(ds: xr.Dataset, path: str | os.PathLike) -> None:
     created as needed; ``path`` itself need not exist. Numeric arrays are compressed with
     Blosc (zstd, level 3, bit shuffle). The caller adds provenance to ``ds.attrs`` (see
     :func:`provenance`); this function does not alter the attributes except to turn NumPy
-    scalars into plain numbers.
+    scalars into plain numbers and to add the checksums (``curvao_checksums``), computed
+    from the written store as a reader decodes it.
 
     Parameters
     ----------
@@ -215,23 +246,28 @@ def write_store(ds: xr.Dataset, path: str | os.PathLike) -> None:
                 consolidated=CONSOLIDATED,
                 encoding=encoding,
             )
+            record_checksums(tmp)
         _move_into_place(tmp, path)
     finally:
         if tmp.exists():
             shutil.rmtree(tmp, ignore_errors=True)
 
 
-def open_store(path: str | os.PathLike) -> xr.Dataset:
+def open_store(path: str | os.PathLike, verify: bool = True) -> xr.Dataset:
     """Open a curvao Zarr store lazily (dask-backed) with its consolidated metadata.
 
     Parameters
     ----------
     path : str or os.PathLike
         Directory of the store.
+    verify : bool
+        Check the store against its checksums first (:func:`check_store`; reads every
+        array once). Pass False only to look at a store that may be damaged.
 
     Returns
     -------
     xarray.Dataset
+        Its attributes are the store's, less ``curvao_checksums``.
 
     Raises
     ------
@@ -240,6 +276,8 @@ def open_store(path: str | os.PathLike) -> xr.Dataset:
     ValueError
         If ``path`` is not a Zarr store with consolidated metadata, or lacks the provenance
         attributes of a curvao store.
+    StoreIntegrityError
+        (a ValueError) With ``verify``: if the store is damaged or records no checksums.
     """
     path = Path(path)
     if not path.exists():
@@ -254,4 +292,11 @@ def open_store(path: str | os.PathLike) -> xr.Dataset:
     if missing:
         ds.close()
         raise ValueError(f"{path} is not a curvao store: missing provenance attribute(s) {missing}")
+    if verify:
+        try:
+            check_store(path)
+        except BaseException:
+            ds.close()
+            raise
+    ds.attrs.pop(CHECKSUMS_ATTR, None)  # they describe the store, not the data read from it
     return ds

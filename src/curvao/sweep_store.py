@@ -404,6 +404,8 @@ def read_part(path: str | Path, cfg: dict) -> xr.Dataset:
     from .store import open_store
 
     ds = open_store(path).load()
+    if ds.attrs.get("seeing_indices") is None:
+        raise ValueError(f"{path}: a whole sweep store, not a part (no seeing_indices)")
     if "realization" not in ds.dims:
         if "realization_indices" in ds.attrs:
             raise ValueError(f"{path}: realization_indices without a realization dimension")
@@ -419,8 +421,6 @@ def read_part(path: str | Path, cfg: dict) -> xr.Dataset:
             f"{path}: not a part of this configuration's sweep (realisation {reals[0]}: "
             f"stage_hash {ds.attrs.get('stage_hash')}, expected {part_hash(cfg, reals[0])})"
         )
-    if ds.attrs.get("seeing_indices") is None:
-        raise ValueError(f"{path}: a whole sweep store, not a part (no seeing_indices)")
     seeing, defocus, gains = sweep_axes(cfg)
     if not (
         np.array_equal(ds["seeing"].values, seeing[ds.attrs["seeing_indices"]])

@@ -8,10 +8,13 @@ wildcard_constraints:
 rule bank_entry:
     input:
         system="results/system.zarr",
-        # only its existence orders the jobs: new plans change no matrix
-        plans=ancient("results/fft_plans.json"),
+        # orders the jobs: the FFTs are planned alone before the bank needs them. A plain
+        # input, not ancient(): with ancient(), Snakemake 9 skips every job after a rerun
+        # fft_plans job (e.g. --rerun-incomplete after an interrupted fft_plans) even
+        # where its output is missing. Rerunning fft_plans therefore rebuilds the bank.
+        plans="results/fft_plans.json",
     output:
-        directory("results/bank/defocus_{defocus}.zarr"),
+        update(directory("results/bank/defocus_{defocus}.zarr")),
     benchmark:
         "logs/benchmarks/bank/defocus_{defocus}.tsv"
     params:
@@ -27,7 +30,7 @@ rule bank:
     input:
         expand("results/bank/defocus_{defocus}.zarr", defocus=DEFOCUS_LABELS),
     output:
-        directory("results/bank.zarr"),
+        update(directory("results/bank.zarr")),
     benchmark:
         "logs/benchmarks/bank.tsv"
     params:

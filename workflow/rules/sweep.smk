@@ -35,7 +35,7 @@ if config["sweep"].get("split", "none") == "seeing":
             bank="results/bank.zarr",
             reference=sweep_reference,
         output:
-            directory("results/sweep/realization_{realization}/seeing_{seeing}.zarr"),
+            update(directory("results/sweep/realization_{realization}/seeing_{seeing}.zarr")),
         benchmark:
             "logs/benchmarks/sweep/realization_{realization}/seeing_{seeing}.tsv"
         params:
@@ -60,7 +60,7 @@ if config["sweep"].get("split", "none") == "seeing":
                 seeing=SWEEP_PARTS,
             ),
         output:
-            directory("results/sweep.zarr"),
+            update(directory("results/sweep.zarr")),
         benchmark:
             "logs/benchmarks/sweep.tsv"
         params:
@@ -78,7 +78,7 @@ else:
             system="results/system.zarr",
             bank="results/bank.zarr",
         output:
-            directory("results/sweep.zarr"),
+            update(directory("results/sweep.zarr")),
         benchmark:
             "logs/benchmarks/sweep.tsv"
         params:
