@@ -410,6 +410,8 @@ def _interrupt(workdir: Path, sig: int, args: tuple[str, ...], name: str) -> int
     assert stopped < 12, f"{name}: processes ran {stopped:.1f} s after the signal"
     kept = _done(work)
     assert kept >= stored  # the finished tasks are kept
+    # at most the two tasks running when the signal came may still have been stored
+    assert kept <= stored + 2, f"{name}: {kept - stored} tasks were stored after the signal"
     assert kept < 6, f"{name} came too late: the sweep had finished"
     return kept
 
