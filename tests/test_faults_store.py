@@ -226,7 +226,7 @@ def test_snakemake_start_names_damaged_and_unchecked_stores(results):
     text = "\n".join(store_warnings(results))
     assert f"{results / 'bank.zarr'} is damaged" in text and "'command_matrix'" in text
     assert f"{results / 'system.zarr'} is damaged" in text and "'seed'" in text
-    assert "1 stores record no checksums" in text and "defocus_1.000.zarr" in text
+    assert "1 store records no checksums" in text and "defocus_1.000.zarr" in text
     assert "work" not in text
 
 

@@ -153,7 +153,8 @@ def store_warnings(results: Path) -> list[str]:
     if unchecked:
         shown = ", ".join(unchecked[:4]) + (", ..." if len(unchecked) > 4 else "")
         lines.append(
-            f"{len(unchecked)} stores record no checksums (written before curvao recorded "
+            f"{len(unchecked)} {'store records' if len(unchecked) == 1 else 'stores record'} "
+            "no checksums (written before curvao recorded "
             f"them): {shown}. The rules that read them will stop; rebuild them (snakemake -j2 "
             "--force STORE), or record checksums in those you trust: curvao seal STORE..."
         )
