@@ -226,7 +226,7 @@ def test_snakemake_start_names_damaged_and_unchecked_stores(results):
     text = "\n".join(store_warnings(results))
     assert f"{results / 'bank.zarr'} is damaged" in text and "'command_matrix'" in text
     assert f"{results / 'system.zarr'} is damaged" in text and "'seed'" in text
-    assert "1 stores record no checksums" in text and "defocus_1.000.zarr" in text
+    assert "1 store records no checksums" in text and "defocus_1.000.zarr" in text
     assert "work" not in text
 
 
@@ -410,6 +410,8 @@ def _interrupt(workdir: Path, sig: int, args: tuple[str, ...], name: str) -> int
     assert stopped < 12, f"{name}: processes ran {stopped:.1f} s after the signal"
     kept = _done(work)
     assert kept >= stored  # the finished tasks are kept
+    # at most the two tasks running when the signal came may still have been stored
+    assert kept <= stored + 2, f"{name}: {kept - stored} tasks were stored after the signal"
     assert kept < 6, f"{name} came too late: the sweep had finished"
     return kept
 
