@@ -364,6 +364,8 @@ loop:
   iterations: {iterations}
 sweep:
   seeing_arcsec: {{start: 0.4, stop: 1.0, num: 3}}
+realizations:
+  count: 1
 """
 
 
@@ -435,7 +437,7 @@ def test_interrupted_sweep_stops_its_workers_and_resumes_to_the_same_store(prepa
     assert second > first
     done = _resume(workdir, *args)
     assert done.returncode == 0, _report(done)
-    assert f"{second} of 6 tasks already done" in (workdir / "logs" / "sweep.log").read_text()
+    assert f"{second} tasks already done" in (workdir / "logs" / "sweep.log").read_text()
 
     ours, theirs = workdir / "results" / "sweep.zarr", reference / "results" / "sweep.zarr"
     for name in xr.open_zarr(theirs).variables:
