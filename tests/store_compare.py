@@ -62,7 +62,9 @@ def compare_store(a: Path, b: Path, volatile: frozenset[str] = VOLATILE) -> list
     attrs_a = {k: v for k, v in ga.attrs.asdict().items() if k not in volatile}
     attrs_b = {k: v for k, v in gb.attrs.asdict().items() if k not in volatile}
     if attrs_a != attrs_b:
-        keys = sorted(k for k in attrs_a.keys() | attrs_b.keys() if attrs_a.get(k) != attrs_b.get(k))
+        keys = sorted(
+            k for k in attrs_a.keys() | attrs_b.keys() if attrs_a.get(k) != attrs_b.get(k)
+        )
         diffs.append(f"{a.name}: root attributes differ: {keys}")
     arrays_a = dict(ga.arrays())
     arrays_b = dict(gb.arrays())

@@ -179,29 +179,28 @@ stop_slurm() {
                 || say "jobs still ending: $(squeue -h -o '%i %T' | tr '\n' ' ')"
         fi
     fi
-    local name pidfile
+    local name
     for name in slurmd slurmctld; do
-        pidfile="$STATE/$name.pid"
-        if alive "$pidfile"; then
-            kill "$(cat "$pidfile")"
-            wait_for 30 sh -c "! kill -0 $(cat "$pidfile") 2>/dev/null" \
-                || die "$name (pid $(cat "$pidfile")) does not stop"
-        fi
-        rm -f "$pidfile"
+        stop_daemon "$name"
     done
+}
+
+# stop_daemon NAME: end the process in $STATE/NAME.pid, if it runs, and remove the file
+stop_daemon() {
+    local pidfile="$STATE/$1.pid" pid
+    if alive "$pidfile"; then
+        pid="$(cat "$pidfile")"
+        kill "$pid"
+        wait_for 30 sh -c "! kill -0 $pid 2>/dev/null" || die "$1 (pid $pid) does not stop"
+    fi
+    rm -f "$pidfile"
 }
 
 cmd_stop() {
     need_root
     [ -d "$STATE" ] || { say "not running"; return 0; }
     stop_slurm
-    if alive "$STATE/munged.pid"; then
-        local pid
-        pid="$(cat "$STATE/munged.pid")"
-        kill "$pid"
-        wait_for 30 sh -c "! kill -0 $pid 2>/dev/null" || die "munged (pid $pid) does not stop"
-    fi
-    rm -f "$STATE/munged.pid"
+    stop_daemon munged  # only a munged that start started
     say "stopped"
 }
 

@@ -8,8 +8,8 @@
 # from `squeue`, which shows a finished job for the cluster's MinJobAge (300 s; the
 # executor falls back to sacct when MinJobAge is under 3 x the first status check delay).
 
-slurm-no-account: true                      # no accounts without accounting
 slurm-status-command: squeue
-slurm-init-seconds-before-status-checks: 5  # [s] first status query after a submission
+slurm-init-seconds-before-status-checks: 1  # [s] first status query after a submission
+                                            #   (then 10 s later each round, up to 180 s)
 max-threads: 2                              # the node's CPUs: a job asking more is refused
 latency-wait: 5                             # [s] one machine: outputs appear at once

@@ -1,8 +1,12 @@
 # Snakemake profile for a SLURM cluster:
 #
-#   pip install snakemake-executor-plugin-slurm      # once, in curvao's environment
+#   pip install -e ".[slurm]"                         # once: snakemake-executor-plugin-slurm
 #   snakemake --profile profiles/slurm                # every rule a SLURM job
 #   snakemake --profile profiles/slurm --config sweep='{split: seeing}' ...  # see below
+#
+# Job states come from sacct; on a cluster without an accounting database add
+# --slurm-status-command squeue. Without a cluster: tools/slurm-local.sh start, then add
+# --profile profiles/slurm-local (docs/slurm.md).
 #
 # Every key is a snakemake command-line option (`jobs: 50` = `--jobs 50`). The working
 # directory (results/, logs/, .snakemake/) must be on a file system that the login node
