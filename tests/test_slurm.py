@@ -58,7 +58,7 @@ PROFILES = (
 )
 UPSTREAM = ("system.zarr", "bank.zarr", "bank", "fft_plans.json")  # what the sweep reads
 SUBMITTED = re.compile(r"has been submitted with SLURM jobid (\d+) \(log: .*/rule_([A-Za-z0-9_]+)/")
-TASK_LINE = re.compile(r"sweep: task seeing\[(\d+)\] defocus\[(\d+)\]")
+TASK_LINE = re.compile(r"sweep: task realization\[0\] seeing\[(\d+)\] defocus\[(\d+)\]")
 PIPELINE_S = 2400  # limit for one whole-pipeline Snakemake call [s]
 SWEEP_S = 900  # limit for one sweep-only Snakemake call [s]
 
@@ -264,12 +264,14 @@ def test_split_sweep_as_slurm_jobs_equals_the_local_sweep(local_run, slurm_run, 
         workdir, "results/sweep.zarr", "--config", "sweep={split: seeing}",
         "--configfile", str(TEST_CONFIG),
     )  # fmt: skip
-    n_seeing = sweep_axes(load_config(REPO / "config/config.yaml", TEST_CONFIG))[0].size
+    cfg = load_config(REPO / "config/config.yaml", TEST_CONFIG)
+    n_seeing, n_real = sweep_axes(cfg)[0].size, cfg["realizations"]["count"]
     assert Counter(rule for rule, _ in _submitted(out)) == {
-        "sweep_seeing": n_seeing,
+        "sweep_part": n_real * n_seeing,
         "sweep_merge": 1,
     }
-    assert len(list((workdir / "results" / "sweep").glob("seeing_*.zarr"))) == n_seeing
+    parts = list((workdir / "results" / "sweep").glob("realization_*/seeing_*.zarr"))
+    assert len(parts) == n_real * n_seeing
     name = "sweep.zarr"
     assert compare_store(local_run / "results" / name, workdir / "results" / name) == []
 
@@ -278,11 +280,13 @@ def test_split_sweep_as_slurm_jobs_equals_the_local_sweep(local_run, slurm_run, 
 
 
 FAULT_YAML = """\
-# longer loops and 6 tasks, so that a job can be stopped with tasks left
+# longer loops and 6 tasks (one realisation), so that a job can be stopped with tasks left
 loop:
   iterations: 1000
 sweep:
   seeing_arcsec: {start: 0.4, stop: 1.0, num: 3}
+realizations:
+  count: 1
 """
 
 
@@ -321,9 +325,9 @@ class SweepRun:
 
 
 def _done(work: Path) -> np.ndarray | None:
-    """The work store's done flags now (None before it exists)."""
+    """The work store's done flags of realisation 0 now (None before it exists)."""
     try:
-        return zarr.open_array(work / "done", mode="r")[...]
+        return zarr.open_array(work / "done", mode="r")[0]
     except Exception:  # not there yet, or a chunk being written: ask again later
         return None
 
@@ -337,7 +341,7 @@ def _task_files(work: Path, done: np.ndarray) -> dict[str, tuple[int, bytes]]:
     """(mtime, bytes) of every chunk file of the finished tasks (variable/c/i/j/...)."""
     files = {}
     for i, j in zip(*np.nonzero(done), strict=True):
-        for path in work.glob(f"*/c/{i}/{j}*"):
+        for path in work.glob(f"*/c/0/{i}/{j}*"):
             for f in [path] if path.is_file() else path.rglob("*"):
                 if f.is_file():
                     files[str(f.relative_to(work))] = (f.stat().st_mtime_ns, f.read_bytes())
@@ -417,7 +421,7 @@ def test_cancelled_and_timed_out_sweep_jobs_resume_to_the_same_store(slurm_run, 
     interrupted_run(_scancel)
     first = runs[-1]
     assert f"SLURM-job '{first['job']}' failed, SLURM status is: 'CANCELLED'" in first["out"]
-    assert f"sweep: 0/{n_tasks} tasks done, {n_tasks} to run" in first["log"]
+    assert f"sweep: 0 tasks done, {n_tasks} ready to run" in first["log"]
 
     # 2. a one-minute time limit, reached while the job's processes are stopped
     t0 = time.monotonic()
@@ -425,7 +429,7 @@ def test_cancelled_and_timed_out_sweep_jobs_resume_to_the_same_store(slurm_run, 
     second = runs[-1]
     k1 = int(first["after"].sum())
     assert f"SLURM-job '{second['job']}' failed, SLURM status is: 'TIMEOUT'" in second["out"]
-    assert f"sweep: {k1}/{n_tasks} tasks done, {n_tasks - k1} to run" in second["log"]
+    assert f"sweep: {k1} tasks done, {n_tasks - k1} ready to run" in second["log"]
     assert not _tasks_run(second["log"]) & _tasks(first["after"])
     timeout_s = time.monotonic() - t0
 
@@ -435,7 +439,7 @@ def test_cancelled_and_timed_out_sweep_jobs_resume_to_the_same_store(slurm_run, 
     final = SweepRun(workdir, fault_yaml)
     rc, out, sweep_log = final.finish()
     assert rc == 0, out[-4000:]
-    assert f"sweep: {k2}/{n_tasks} tasks done, {n_tasks - k2} to run" in sweep_log
+    assert f"sweep: {k2} tasks done, {n_tasks - k2} ready to run" in sweep_log
     assert _tasks_run(sweep_log) == _tasks(~second["after"])
     assert _task_files(work, second["after"]) == files_before
     print(f"tasks done after scancel {k1}, after the time limit {k2} of {n_tasks}; "
