@@ -9,6 +9,7 @@ Eq. 4 initial defocus, the dataset layout.
 from __future__ import annotations
 
 import copy
+import itertools
 import subprocess
 import sys
 from pathlib import Path
@@ -20,7 +21,6 @@ import xarray as xr
 from curvao import scenarios as S
 from curvao.adaptive import eq5_abscissa
 from curvao.config import ConfigError, defocus_values, load_config, sweep_axes
-from curvao.fits import fit_through_origin
 from curvao.seeing import SeeingFileError
 from curvao.simulate import turbulence_sequence
 from curvao.store import open_store, provenance, write_store
@@ -87,14 +87,14 @@ def test_k3_fit_recovers_the_eq5_slope_of_synthetic_points():
     assert k3m == pytest.approx(1.2, rel=1e-12)
 
 
-def test_k3_realisations_are_the_controllers_estimates():
+def test_variance_estimates_are_the_controllers_estimates():
     var = np.random.default_rng(0).uniform(1, 2, 500)
-    real = S.k3_realisations(var, 300, 100)
-    assert real.size == 200  # the paper's 200 realisations
+    real = S.variance_estimates(var, 300, 100)
+    assert real.size == 200  # the paper's 200 "realisations" of one loop
     direct = [var[t - 100 : t].mean() for t in range(300, 500)]
     np.testing.assert_allclose(real, direct, rtol=1e-12)
     with pytest.raises(ValueError):
-        S.k3_realisations(var, 50, 100)
+        S.variance_estimates(var, 50, 100)
 
 
 def test_k3_dataset_from_synthetic_series(cfg):
@@ -105,27 +105,38 @@ def test_k3_dataset_from_synthetic_series(cfg):
     c = float(cfg["wfs"]["wavelength_m"]) * 60.0**2 * np.sqrt(12)
     var_true = (0.5 / (1.3 * c)) ** (5 / 3)
     rng = np.random.default_rng(3)
+    n_real = cfg["realizations"]["k3"]
+    s0, s1 = (float(v) for v in fits.seeing)
     series = {
-        float(fits.seeing[0]): {
+        (r, s0): {
             "mirror_variance": var_true * (1 + 0.01 * rng.standard_normal(n)),
             "strehl": np.full(n, 0.4),
         }
+        for r in range(n_real)
     }
     # one finite point is not enough for a fit
     with pytest.raises(ValueError, match="at least 2"):
         S.make_k3_dataset(fits, series, cfg)
+    with pytest.raises(ValueError, match="realisation 5"):
+        S.make_k3_dataset(fits, {(5, s0): series[(0, s0)]}, cfg)
     fits2 = synthetic_fits(cfg, l0=[0.5, 1.0])
     var2 = (1.0 / (1.3 * c)) ** (5 / 3)
-    series[float(fits.seeing[1])] = {"mirror_variance": np.full(n, var2), "strehl": np.ones(n)}
+    for r in range(n_real):  # realisation r: variance var2 (1 + r / 10) at the second seeing
+        series[(r, s1)] = {"mirror_variance": np.full(n, var2 * (1 + r / 10)), "strehl": np.ones(n)}
     ds = S.make_k3_dataset(fits2, series, cfg)
-    assert float(ds.k3) == pytest.approx(1.3, rel=0.01)
+    assert float(ds.k3) == pytest.approx(1.3, rel=0.05)
+    assert float(ds.k3_realization[0]) == pytest.approx(1.3, rel=0.01)
     assert ds.attrs["fit_points"] == 2
-    assert ds["variance_realisations"].dims == ("seeing", "realisation")
-    assert ds.sizes["realisation"] == n - int(k3cfg["start"])
-    assert float(ds.variance_std[1]) < 1e-9 * var2 < float(ds.variance_std[0])
+    assert ds["variance_estimates"].dims == ("realization", "seeing", "estimate")
+    assert ds.sizes["estimate"] == n - int(k3cfg["start"])
+    assert ds.sizes["realization"] == n_real
+    assert float(ds.variance_std[0, 1]) < 1e-9 * var2 < float(ds.variance_std[0, 0])
     np.testing.assert_allclose(
         ds.eq5_abscissa.values, eq5_abscissa(ds.variance_mean.values, 0.7e-6, 60.0, 12)
     )
+    # pooled: the mean of both realisations' estimates at the second seeing
+    assert float(ds.variance_mean_pooled[1]) == pytest.approx(var2 * (1 + (n_real - 1) / 20))
+    np.testing.assert_allclose(ds.k3_spread, np.std(ds.k3_realization.values, ddof=1), rtol=1e-12)
     for name, var in {**ds.data_vars, **ds.coords}.items():
         assert "units" in var.attrs and "long_name" in var.attrs, name
 
@@ -153,14 +164,37 @@ def test_seeing_turbulence_rescales_the_same_window(cfg, stores):
 
 
 def test_adaptive_screen_is_its_own_seeded_screen(cfg, stores):
+    from curvao.turbulence import make_phase_screen
+
     _, system = stores
-    a, b = S.adaptive_screen(cfg), S.adaptive_screen(cfg)
+    a, b = S.adaptive_screen(cfg), S.adaptive_screen(cfg, 0)
     assert a.shape == tuple(cfg["adaptive"]["screen_pixels"]) and a.dtype == np.float32
     np.testing.assert_array_equal(a, b)
+    # realisation 0: the generator of rng([seed, 1]) itself; realisation 1: rng([seed, 1, 1])
+    atm = cfg["atmosphere"]
+    for r, key in ((0, [cfg["seed"], 1]), (1, [cfg["seed"], 1, 1])):
+        direct = make_phase_screen(
+            a.shape, np.random.default_rng(key), subharmonics=atm["subharmonics"]
+        ).astype(np.float32)
+        np.testing.assert_array_equal(S.adaptive_screen(cfg, r), direct)
+    assert not np.allclose(a, S.adaptive_screen(cfg, 1))
     other = S.adaptive_screen({**cfg, "seed": cfg["seed"] + 1})
     assert not np.allclose(a, other)
     assert S.adaptive_system(system, cfg).screen.shape == a.shape
+    np.testing.assert_array_equal(
+        S.adaptive_system(system, cfg, realization=1).screen, S.adaptive_screen(cfg, 1)
+    )
     assert system.screen.shape == tuple(cfg["atmosphere"]["screen_pixels"])  # untouched
+
+
+def test_noise_keys_of_realisation_0_are_the_single_run_keys():
+    import zlib
+
+    assert S._k3_seed(7, 0.4, 0.5, 0.3).entropy == [7, 4, 400, 500, 300]
+    assert S._k3_seed(7, 0.4, 0.5, 0.3, 2).entropy == [7, 4, 400, 500, 300, 2]
+    crc = [zlib.crc32(b"faint_m5"), zlib.crc32(b"held")]
+    assert S._scenario_seed(7, "faint_m5", "held").entropy == [7, 3, *crc]
+    assert S._scenario_seed(7, "faint_m5", "held", 1).entropy == [7, 3, *crc, 1]
 
 
 def test_required_screen_columns_of_the_paper_run():
@@ -262,41 +296,120 @@ def test_initial_defocus_is_eq4_of_the_long_exposure_snapped(cfg, stores):
 @pytest.fixture(scope="module")
 def stage_stores(cfg, stores):
     root, _ = stores
-    k3 = S.run_k3_stage(root / "system.zarr", root / "bank.zarr", root / "fits.zarr", cfg)
+    assert cfg["realizations"]["k3"] == cfg["realizations"]["adaptive"] == 2
+    reports: list[str] = []
+    k3 = S.run_k3_stage(
+        root / "system.zarr", root / "bank.zarr", root / "fits.zarr", cfg, report=reports.append
+    )
     k3.attrs.update(provenance(cfg, "k3"))
     write_store(k3, root / "k3.zarr")
     ad = S.run_adaptive_stage(
-        root / "system.zarr", root / "bank.zarr", root / "fits.zarr", root / "k3.zarr", cfg
-    )
+        root / "system.zarr", root / "bank.zarr", root / "fits.zarr", root / "k3.zarr", cfg,
+        report=reports.append,
+    )  # fmt: skip
     ad.attrs.update(provenance(cfg, "adaptive"))
     write_store(ad, root / "adaptive.zarr")
+    (root / "reports.txt").write_text("\n".join(reports))
     return root
+
+
+def test_stages_log_their_cost_before_the_loops(cfg, stage_stores):
+    """Each stage says how many loops of how many iterations on which grids it will run."""
+    from curvao.system import fresnel_grids
+
+    lines = (stage_stores / "reports.txt").read_text().splitlines()
+    grids = fresnel_grids(cfg)
+    n_k3 = cfg["adaptive"]["k3"]["iterations"]
+    # k3: 2 seeing x 2 realisations at l0 = 0.5 and 1.0 m of the synthetic fits
+    expected = S.describe_loops(cfg, [(0.5, n_k3), (1.0, n_k3)] * 2)
+    assert lines[0].startswith("k3: 2 seeing values x 2 realisations: " + expected)
+    assert expected == (
+        f"4 loops, {4 * n_k3 / 1e6:.3g} M iterations; by Fresnel grid "
+        f"{grids[0.5]} px: {4 * n_k3 / 1e6:.3g} M"
+    )
+    assert grids[0.5] == grids[1.0] == 128  # the test system's fixed grid
+    assert S.describe_loops(cfg, [(0.75, 10)]).endswith("0 px: 1e-05 M")  # not in the bank
+    cost = next(i for i, line in enumerate(lines) if line.startswith("5 scenario runs x 2 modes"))
+    first_run = next(i for i, line in enumerate(lines) if "final average Strehl" in line)
+    assert "20 loops, 0.0024 M iterations" in lines[cost] and cost < first_run
+    assert lines.index(next(s for s in lines if s.startswith("initial defocus: 2 realis"))) < cost
+
+
+def one_realization(cfg: dict, scenarios: tuple[str, ...] | None = None) -> dict:
+    """``cfg`` with one realisation of each Sec. 4 stage (and only some scenarios)."""
+    c = copy.deepcopy(cfg)
+    c["realizations"].update(k3=1, adaptive=1)
+    if scenarios is not None:
+        c["adaptive"]["scenarios"] = {k: c["adaptive"]["scenarios"][k] for k in scenarios}
+    return c
 
 
 def test_k3_stage_store(cfg, stage_stores):
     ds = open_store(stage_stores / "k3.zarr").load()
-    assert ds["mirror_variance"].dims == ("seeing", "iteration")
+    assert ds["mirror_variance"].dims == ("realization", "seeing", "iteration")
     assert ds.sizes["iteration"] == cfg["adaptive"]["k3"]["iterations"]
+    assert ds.sizes["realization"] == 2
     assert np.all(np.isfinite(ds.variance_mean)) and np.all(ds.variance_mean > 0)
     assert np.isfinite(float(ds.k3)) and float(ds.k3) > 0
-    # k3 is the fit through the origin of the stored points
-    k3, err = fit_through_origin(ds.eq5_abscissa.values, ds.l0.values)
-    assert float(ds.k3) == pytest.approx(k3) and float(ds.k3_uncertainty) == pytest.approx(err)
+    # the realisations are different loops (own screen, own noise) at the same (l0, g0)
+    assert not np.allclose(ds.mirror_variance[0], ds.mirror_variance[1])
+    # the pooled k3, recomputed from the stored estimates: per seeing the mean of the
+    # estimates of both realisations, its Eq. 5 abscissa, the slope through the origin
+    est = ds.variance_estimates.transpose("seeing", "realization", "estimate").values
+    pooled = est.reshape(est.shape[0], -1).mean(axis=1)
+    c = cfg["wfs"]["wavelength_m"] * cfg["telescope"]["focal_ratio"] ** 2 * np.sqrt(12)
+    x = c * pooled ** (6 / 10)  # sigma^(6/5) with sigma^2 the variance
+    y = ds.l0.values
+    k3 = np.sum(x * y) / np.sum(x * x)
+    err = np.sqrt(np.sum((y - k3 * x) ** 2) / (y.size - 1) / np.sum(x * x))
+    assert float(ds.k3) == pytest.approx(k3, rel=1e-12)
+    assert float(ds.k3_uncertainty) == pytest.approx(err, rel=1e-9)
+    np.testing.assert_allclose(ds.eq5_abscissa_pooled.values, x, rtol=1e-12)
+    # each realisation's own k3, and their spread
+    for r in range(2):
+        xr_ = c * est[:, r].mean(axis=1) ** 0.6
+        assert float(ds.k3_realization[r]) == pytest.approx(
+            np.sum(xr_ * y) / np.sum(xr_**2), rel=1e-12
+        )
+    assert float(ds.k3_spread) == pytest.approx(np.std(ds.k3_realization.values, ddof=1))
     assert ds.attrs["stage"] == "k3"
+    for name, var in {**ds.data_vars, **ds.coords}.items():
+        assert "units" in var.attrs and "long_name" in var.attrs, name
+
+
+def test_realisation_0_is_the_single_realisation_run(cfg, stores, stage_stores):
+    """Realisation 0 of a two-realisation run is, bit for bit, the run with one."""
+    root, _ = stores
+    paths = [root / f"{n}.zarr" for n in ("system", "bank", "fits")]
+    single = one_realization(cfg, ("rising", "random"))
+    k3_one = S.run_k3_stage(*paths, single)
+    k3_two = open_store(stage_stores / "k3.zarr").load()
+    assert k3_one.sizes["realization"] == 1
+    for name in ("mirror_variance", "strehl", "variance_estimates", "variance_mean"):
+        np.testing.assert_array_equal(k3_one[name][0].values, k3_two[name][0].values)
+    # the scenario runs, with the same k3 (the adjusted runs read it from k3.zarr)
+    ad_one = S.run_adaptive_stage(*paths, stage_stores / "k3.zarr", single)
+    ad_two = open_store(stage_stores / "adaptive.zarr").load()
+    assert ad_one.sizes["realization"] == 1
+    for name in ("rising", "random"):
+        one, two = ad_one.sel(scenario=name), ad_two.sel(scenario=name)
+        for var in ("strehl", "defocus", "mirror_variance", "strehl_final", "initial_theta50"):
+            np.testing.assert_array_equal(one[var][0].values, two[var][0].values, err_msg=var)
+    assert np.isnan(ad_one.strehl_gained_spread).all()  # one realisation: no spread
 
 
 def test_adjusted_and_held_runs_follow_the_schedule(cfg, stage_stores):
     ds = open_store(stage_stores / "adaptive.zarr").load()
-    assert ds["defocus"].dims == ("scenario", "mode", "iteration")
+    assert ds["defocus"].dims == ("realization", "scenario", "mode", "iteration")
     assert list(ds["mode"].values) == ["adjusted", "held"]
     ctl = cfg["adaptive"]["controller"]
     start, period = ctl["start"], ctl["period"]
     bank = defocus_values(cfg)
     n = 3 * cfg["adaptive"]["iterations_per_seeing"]
-    assert ds.sizes["iteration"] == n
+    assert ds.sizes["iteration"] == n and ds.sizes["realization"] == 2
     total_switches = 0
-    for name in ds.scenario.values:
-        run = ds.sel(scenario=name)
+    for name, r in itertools.product(ds.scenario.values, range(2)):
+        run = ds.sel(scenario=name).isel(realization=r)
         held = run.defocus.sel(mode="held").values
         assert np.all(held == float(run.initial_defocus))
         adj = run.defocus.sel(mode="adjusted").values
@@ -316,7 +429,20 @@ def test_adjusted_and_held_runs_follow_the_schedule(cfg, stage_stores):
                 run.strehl_running.sel(mode=mode).values, np.cumsum(s) / np.arange(1, n + 1)
             )
             assert float(run.strehl_final.sel(mode=mode)) == pytest.approx(s.mean())
+        gained = run.strehl_final.sel(mode="adjusted") - run.strehl_final.sel(mode="held")
+        assert float(run.strehl_gained) == pytest.approx(float(gained), abs=1e-15)
     assert total_switches > 0  # the controller acted somewhere
+    # the realisations differ (own screen and noise), on the same seeing sequence
+    assert not np.allclose(ds.strehl[0], ds.strehl[1])
+    assert not np.allclose(ds.initial_theta50[0], ds.initial_theta50[1])
+    # summaries over the realisations
+    final = ds.strehl_final.values
+    np.testing.assert_allclose(ds.strehl_final_mean, final.mean(axis=0), rtol=1e-12)
+    np.testing.assert_allclose(ds.strehl_final_spread, final.std(axis=0, ddof=1), rtol=1e-9)
+    np.testing.assert_allclose(ds.strehl_gained_mean, ds.strehl_gained.mean("realization"))
+    np.testing.assert_allclose(
+        ds.strehl_gained_spread, ds.strehl_gained.std("realization", ddof=1), rtol=1e-9
+    )
     assert set(ds.magnitude.values) == {5.0, 11.0}
     assert ds.attrs["k3"] == pytest.approx(float(open_store(stage_stores / "k3.zarr").k3))
     for name, var in {**ds.data_vars, **ds.coords}.items():
@@ -339,6 +465,18 @@ def test_scenario_runs_are_deterministic_and_worker_independent(cfg, stores, sta
     b = S.run_scenario(ctx.system, sc, "adjusted", plan, 1.2, ctx.make, ctx.bank_defocus)
     np.testing.assert_array_equal(a["strehl"], b["strehl"])
     np.testing.assert_array_equal(a["defocus"], b["defocus"])
+    # the task of realisation 1 on its own is the stored one, whatever ran before it
+    ad = open_store(stage_stores / "adaptive.zarr").load()
+    sc = next(s for s in S.expand_scenarios(cfg) if s.name == "random")
+    run = ad.sel(scenario="random").isel(realization=1)
+    plan = S.ScenarioPlan(
+        float(run.gain), float(run.gain_seeing), float(run.initial_defocus),
+        float(run.initial_defocus_eq4), float(run.initial_theta50),
+    )  # fmt: skip
+    args = (str(root / "system.zarr"), str(root / "bank.zarr"), cfg, sc, "held", plan)
+    r, name, mode, out, _ = S.scenario_task(*args, float(ad.attrs["k3"]), 1)
+    assert (r, name, mode) == (1, "random", "held")
+    np.testing.assert_array_equal(out["strehl"], run.strehl.sel(mode="held").values)
 
 
 def test_snakemake_plans_the_sec4_targets(tmp_path):

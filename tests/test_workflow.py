@@ -143,10 +143,18 @@ def test_figure_2_files(run_dir):
 def test_section_4_stores_and_figures(run_dir, cfg):
     k3 = xr.open_zarr(run_dir / "results" / "k3.zarr", consolidated=True)
     assert np.isfinite(float(k3["k3"])) and float(k3["k3"]) > 0
+    assert k3.sizes["realization"] == cfg["realizations"]["k3"]
+    assert k3["mirror_variance"].dims == ("realization", "seeing", "iteration")
+    assert np.isfinite(k3["k3_realization"].values).all() and np.isfinite(float(k3["k3_spread"]))
     _check_conventions(k3, cfg)
     ad = xr.open_zarr(run_dir / "results" / "adaptive.zarr", consolidated=True)
-    assert {"scenario", "mode", "iteration"} <= set(ad.dims)
+    assert {"realization", "scenario", "mode", "iteration"} <= set(ad.dims)
+    assert ad.sizes["realization"] == cfg["realizations"]["adaptive"]
+    assert ad["strehl"].dims == ("realization", "scenario", "mode", "iteration")
     assert list(ad["mode"].values) == ["adjusted", "held"]
+    assert ad["strehl_final_spread"].dims == ("scenario", "mode")
+    assert np.isfinite(ad["strehl_gained_spread"].values).all()
+    assert ad.attrs["k3"] == float(k3["k3"])  # the pooled k3 drives the adjusted runs
     _check_conventions(ad, cfg)
     for n in (3, 4, 5, 6):
         png = run_dir / "results" / "figures" / f"fig{n}.png"

@@ -4,59 +4,85 @@ Both stages run the loop of the Sec. 3 system at the Sec. 4 settings of the
 ``adaptive`` configuration section: 200 Hz (so the 2 m/s wind moves the screen by
 0.28 px per frame and a frame collects 5 times the photons of a 1 kHz frame) on a
 screen of its own, ``adaptive.screen_pixels``, generated here with
-:func:`curvao.turbulence.make_phase_screen` from ``numpy.random.default_rng([seed, 1])``
-(the Sec. 3 screen of ``system.zarr`` uses ``[seed, 0]``). Every loop starts with the
-pupil window at column 0 of that screen.
+:func:`curvao.turbulence.make_phase_screen` (:func:`adaptive_screen`; the Sec. 3 screen
+of ``system.zarr`` uses ``[seed, 0]``). Every loop starts with the pupil window at
+column 0 of that screen.
+
+Realisations (:mod:`curvao.realizations`): both stages repeat their loops over
+``realizations.k3`` and ``realizations.adaptive`` realisations. Realisation ``r`` has
+its own Sec. 4 screen, drawn from ``rng(stream_key([seed, 1], r))``, and its own noise
+streams (the noise keys below with ``r`` appended for ``r > 0``); realisation 0 is the
+single-realisation run, bit for bit. Every realisation uses the per-seeing optimum
+(l0, g0) of realisation 0 of ``fits.zarr`` (:func:`curvao.fits.reference_realization`,
+the one with the full sweep grid) and the pooled ``k2``: the realisations measure how
+the Sec. 4 results scatter with the turbulence at fixed settings.
 
 k3 (:func:`make_k3_dataset`)
-    For every seeing of ``fits.zarr``, one loop of ``adaptive.k3.iterations``
-    iterations at that seeing's optimum (l0, g0) of the sweep. Before each iteration
-    ``t = start .. iterations - 1`` the mirror-phase variance averaged over the last
-    ``window`` iterations, ``mean(var[t - window : t])``, is the estimate the in-loop
-    controller would use (:class:`curvao.adaptive.DefocusController`); these 200
-    (paper) overlapping realisations give a mean and a standard deviation per seeing,
-    and k3 is the least-squares slope through the origin of l0 against the Eq. 5
-    abscissa ``lambda_S (f/D)^2 sqrt(N) sigma^(6/5)`` of the mean variance.
+    For every realisation and every seeing of ``fits.zarr``, one loop of
+    ``adaptive.k3.iterations`` iterations at that seeing's optimum (l0, g0) of the
+    sweep. Before each iteration ``t = start .. iterations - 1`` the mirror-phase
+    variance averaged over the last ``window`` iterations, ``mean(var[t - window :
+    t])``, is the estimate the in-loop controller would use
+    (:class:`curvao.adaptive.DefocusController`); the 200 (paper) overlapping estimates
+    give a mean and a standard deviation per seeing. k3 is the least-squares slope
+    through the origin of l0 against the Eq. 5 abscissa ``lambda_S (f/D)^2 sqrt(N)
+    sigma^(6/5)`` of the mean variance (:func:`fit_k3`). The pooled ``k3`` takes, per
+    seeing, the mean of the estimates of all realisations together (realisations x
+    estimates values) and fits l0 against the abscissa of that mean; ``k3_realization``
+    is the same fit with each realisation's own mean, ``k3_spread`` their standard
+    deviation.
 
 Scenarios (:func:`make_adaptive_dataset`)
     Each configured scenario is a seeing sequence of ``steps`` values, one per
     ``adaptive.iterations_per_seeing`` iterations, expanded into one run pair per star
-    magnitude (named ``<scenario>_m<magnitude>`` when a scenario has several). At each
-    iteration the normalised screen window is scaled to the seeing of that iteration,
-    ``(dx / r0(seeing_t))^(5/6)`` (:func:`seeing_turbulence`). The initial defocus is
-    Eq. 4: ``k2`` of ``fits.zarr`` times the Eq. 4 abscissa of theta50 of an uncorrected
-    long-exposure image at the initial seeing on the Sec. 4 screen
+    magnitude (named ``<scenario>_m<magnitude>`` when a scenario has several), and run
+    for every realisation. The seeing sequence is the same for all realisations (it is
+    the scenario, not the turbulence). At each iteration the normalised screen window
+    is scaled to the seeing of that iteration, ``(dx / r0(seeing_t))^(5/6)``
+    (:func:`seeing_turbulence`). The initial defocus is Eq. 4: ``k2`` of ``fits.zarr``
+    times the Eq. 4 abscissa of theta50 of an uncorrected long-exposure image at the
+    initial seeing on the realisation's Sec. 4 screen
     (:func:`curvao.longexposure.long_exposure`, frames spread over the screen), snapped
     to the bank within ``adaptive.controller.bounds_m``. The gain is ``g0`` of
     ``fits.zarr`` at the sweep seeing closest to the mean seeing of the sequence, kept
-    for the whole run. Mode ``adjusted`` runs the controller (k3 of ``k3.zarr``); mode
-    ``held`` keeps the initial defocus.
+    for the whole run. Mode ``adjusted`` runs the controller (the pooled k3 of
+    ``k3.zarr``); mode ``held`` keeps the initial defocus.
 
 Stores
 ------
-``results/k3.zarr`` (:func:`make_k3_dataset`): ``l0``, ``g0`` (seeing) from the fits;
-``mirror_variance`` [rad2] and ``strehl`` (seeing, iteration) of the k3 loops;
-``variance_realisations`` (seeing, realisation) [rad2]; ``variance_mean``,
-``variance_std`` [rad2], ``eq5_abscissa``, ``eq5_abscissa_std`` [m], ``in_fit``,
-``defocus_eq5`` [m], ``strehl_mean`` (seeing); scalars ``k3``, ``k3_uncertainty``.
+``results/k3.zarr`` (:func:`make_k3_dataset`), coordinates ``realization``,
+``seeing``, ``iteration``, ``estimate`` (the iteration before which a windowed variance
+is taken): ``l0``, ``g0`` (seeing) from the fits; ``mirror_variance`` [rad2] and
+``strehl`` (realization, seeing, iteration) of the k3 loops; ``variance_estimates``
+(realization, seeing, estimate) [rad2]; ``variance_mean``, ``variance_std`` [rad2],
+``eq5_abscissa``, ``eq5_abscissa_std`` [m], ``strehl_mean`` (realization, seeing);
+``k3_realization``, ``k3_realization_uncertainty`` (realization); the pooled fit's
+``variance_mean_pooled``, ``variance_std_pooled`` [rad2], ``eq5_abscissa_pooled`` [m],
+``in_fit``, ``defocus_eq5`` [m] (seeing) and scalars ``k3``, ``k3_uncertainty``,
+``k3_spread``.
 
-``results/adaptive.zarr`` (:func:`make_adaptive_dataset`), coordinates ``scenario`` (run
-name; with ``base_scenario``, ``magnitude`` [mag], ``sequence``, ``figure`` (0: none) and
-``initial_seeing`` [arcsec] along it), ``mode`` (adjusted, held), ``iteration`` (with
-``time`` [s]), ``step``: ``defocus`` [m], ``strehl``, ``strehl_running``,
-``mirror_variance`` [rad2], ``residual_rms`` [rad] (scenario, mode, iteration);
-``seeing`` [arcsec] (scenario, iteration); ``seeing_step`` [arcsec] (scenario, step);
-``strehl_final``, ``switches`` (scenario, mode); ``gain``, ``gain_seeing`` [arcsec],
-``initial_defocus``, ``initial_defocus_eq4`` [m], ``initial_theta50`` [arcsec],
-``iterations`` (scenario); with a file scenario ``recording_time`` [s] and
-``recording_seeing`` [arcsec] (recording, sample). Shorter runs are NaN-padded.
-Attributes: ``k3``, ``k3_uncertainty``, ``k2``, ``rate_hz``, ``iterations_per_seeing``,
-the controller settings, the wavelengths.
+``results/adaptive.zarr`` (:func:`make_adaptive_dataset`), coordinates ``realization``,
+``scenario`` (run name; with ``base_scenario``, ``magnitude`` [mag], ``sequence``,
+``figure`` (0: none) and ``initial_seeing`` [arcsec] along it), ``mode`` (adjusted,
+held), ``iteration`` (with ``time`` [s]), ``step``: ``defocus`` [m], ``strehl``,
+``strehl_running``, ``mirror_variance`` [rad2], ``residual_rms`` [rad] (realization,
+scenario, mode, iteration); ``strehl_final``, ``switches`` (realization, scenario,
+mode); ``initial_defocus``, ``initial_defocus_eq4`` [m], ``initial_theta50`` [arcsec],
+``strehl_gained`` (realization, scenario); ``seeing`` [arcsec] (scenario, iteration);
+``seeing_step`` [arcsec] (scenario, step); ``strehl_final_mean``,
+``strehl_final_spread`` (scenario, mode); ``strehl_gained_mean``,
+``strehl_gained_spread``, ``gain``, ``gain_seeing`` [arcsec], ``iterations``
+(scenario); with a file scenario ``recording_time`` [s] and ``recording_seeing``
+[arcsec] (recording, sample). Shorter runs are NaN-padded. Spreads are standard
+deviations over realisations (ddof 1; NaN with one realisation). Attributes: ``k3``,
+``k3_uncertainty``, ``k3_spread``, ``k2``, ``rate_hz``, ``iterations_per_seeing``, the
+controller settings, the wavelengths, ``realizations``.
 
 Determinism: the photon noise of a k3 loop is seeded by the master seed and its
 (seeing, defocus, gain), that of a scenario run by the master seed, the scenario name
-and the mode; random sequences by ``[seed, 2, seed_offset]``. Results do not depend on
-the number of workers or the order of the tasks.
+and the mode, each with the realisation appended for ``r > 0``; random sequences by
+``[seed, 2, seed_offset]``. Results do not depend on the number of workers or the
+order of the tasks.
 """
 
 from __future__ import annotations
@@ -80,8 +106,10 @@ from .adaptive import DefocusController, eq5_abscissa, snap, windowed_mean
 from .bank import select_defocus
 from .cluster import make_client
 from .config import ConfigError, config_hash, defocus_values
-from .fits import eq4_abscissa, fit_through_origin, reference_realization, require
+from .fits import _summary, eq4_abscissa, fit_through_origin, reference_realization, require
 from .loop import LoopResult, run_closed_loop
+from .realizations import count as realization_count
+from .realizations import stream_key, stream_seed
 from .simulate import moving_window_phase, photon_noise
 from .system import System
 from .units import ARCSEC, seeing_to_r0
@@ -97,10 +125,10 @@ __all__ = [
     "adaptive_screen",
     "adaptive_system",
     "check_adaptive_config",
+    "describe_loops",
     "expand_scenarios",
     "fit_k3",
     "initial_defocus",
-    "k3_realisations",
     "make_adaptive_dataset",
     "make_k3_dataset",
     "plan_scenarios",
@@ -109,9 +137,12 @@ __all__ = [
     "run_k3_loop",
     "run_k3_stage",
     "run_scenario",
+    "run_scenario_runs",
     "scenario_gain",
     "scenario_steps",
     "seeing_turbulence",
+    "variance_estimates",
+    "with_zero_point",
 ]
 
 log = logging.getLogger("curvao.scenarios")
@@ -268,28 +299,35 @@ def check_adaptive_config(cfg: Mapping) -> None:
 # ---------------------------------------------------------------------------------------
 
 
-def adaptive_screen(cfg: Mapping) -> np.ndarray:
-    """The Sec. 4 phase screen [rad for r0 = 1 pixel], float32, ``adaptive.screen_pixels``.
+def adaptive_screen(cfg: Mapping, realization: int = 0) -> np.ndarray:
+    """The Sec. 4 phase screen of a realisation [rad for r0 = 1 pixel], float32.
 
-    Generated with :func:`curvao.turbulence.make_phase_screen` from
-    ``numpy.random.default_rng([seed, 1])``, with ``atmosphere.subharmonics`` and
-    ``atmosphere.outer_scale_m`` as the Sec. 3 screen.
+    ``adaptive.screen_pixels`` (rows, columns), generated with
+    :func:`curvao.turbulence.make_phase_screen` from
+    ``numpy.random.default_rng(stream_key([seed, 1], realization))`` (realisation 0:
+    ``[seed, 1]``), with ``atmosphere.subharmonics`` and ``atmosphere.outer_scale_m`` as
+    the Sec. 3 screen.
     """
     atm = cfg["atmosphere"]
     shape = tuple(int(v) for v in cfg["adaptive"]["screen_pixels"])
     outer = atm.get("outer_scale_m")
     screen = turbulence.make_phase_screen(
         shape,
-        np.random.default_rng([int(cfg["seed"]), 1]),
+        np.random.default_rng(stream_key([int(cfg["seed"]), 1], realization)),
         subharmonics=int(atm["subharmonics"]),
         outer_scale_px=None if outer is None else float(outer) / _dx(cfg),
     )
     return screen.astype(np.float32)
 
 
-def adaptive_system(system: System, cfg: Mapping, screen: np.ndarray | None = None) -> System:
-    """The Sec. 3 system at the Sec. 4 rate (:func:`adaptive_config`) on the Sec. 4 screen."""
-    screen = adaptive_screen(cfg) if screen is None else np.asarray(screen, dtype=np.float32)
+def adaptive_system(
+    system: System, cfg: Mapping, screen: np.ndarray | None = None, realization: int = 0
+) -> System:
+    """The Sec. 3 system at the Sec. 4 rate (:func:`adaptive_config`) on the Sec. 4 screen
+    of ``realization`` (or on ``screen``, when given)."""
+    if screen is None:
+        screen = adaptive_screen(cfg, realization)
+    screen = np.asarray(screen, dtype=np.float32)
     return dataclasses.replace(system, cfg=adaptive_config(cfg), screen=screen)
 
 
@@ -375,12 +413,14 @@ def _loop(
 # ---------------------------------------------------------------------------------------
 
 
-def k3_realisations(mirror_variance: np.ndarray, start: int, window: int) -> np.ndarray:
+def variance_estimates(mirror_variance: np.ndarray, start: int, window: int) -> np.ndarray:
     """The controller's variance estimates before iterations ``start .. n - 1``.
 
     Element ``j`` is ``mean(mirror_variance[t - window : t])`` with ``t = start + j``:
     what :meth:`curvao.adaptive.DefocusController.proposal` averages before iteration
-    ``t``. With the paper's 500 iterations, start 300 and window 100: 200 values.
+    ``t``. With the paper's 500 iterations, start 300 and window 100: 200 values (the
+    paper's "200 realisations" of one loop; not to be confused with the independent
+    realisations of :mod:`curvao.realizations`).
 
     Parameters
     ----------
@@ -427,19 +467,21 @@ def fit_k3(
     return k3, err, x
 
 
-def _k3_seed(seed: int, seeing_arcsec: float, defocus: float, gain: float):
+def _k3_seed(
+    seed: int, seeing_arcsec: float, defocus: float, gain: float, realization: int = 0
+) -> np.random.SeedSequence:
     key = [int(seed), 4, round(seeing_arcsec * 1000), round(defocus * 1000), round(gain * 1000)]
-    return np.random.SeedSequence(key)
+    return stream_seed(key, realization)
 
 
 def run_k3_loop(
     system: System, cmat: np.ndarray, seeing_arcsec: float, defocus_m: float, gain: float,
-    sensor: CurvatureSensor | None = None,
+    sensor: CurvatureSensor | None = None, realization: int = 0,
 ) -> LoopResult:  # fmt: skip
     """One k3 loop: ``adaptive.k3.iterations`` at constant seeing, defocus and gain.
 
-    ``system`` is the Sec. 4 system (:func:`adaptive_system`); photon noise at
-    ``source.magnitude``.
+    ``system`` is the Sec. 4 system of the realisation (:func:`adaptive_system`);
+    photon noise at ``source.magnitude``, seeded for ``realization``.
     """
     cfg = system.cfg
     n = int(cfg["adaptive"]["k3"]["iterations"])
@@ -451,13 +493,30 @@ def run_k3_loop(
         np.full(n, float(seeing_arcsec)),
         gain,
         None,
-        _k3_seed(int(cfg["seed"]), seeing_arcsec, defocus_m, gain),
+        _k3_seed(int(cfg["seed"]), seeing_arcsec, defocus_m, gain, realization),
+    )
+
+
+def _mean_std(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Mean and sample standard deviation (ddof 1; 0 for one value) along axis 1."""
+    with np.errstate(invalid="ignore"):
+        mean = np.mean(values, axis=1)
+        if values.shape[1] > 1:
+            return mean, np.std(values, axis=1, ddof=1)
+    return mean, np.zeros(values.shape[0])
+
+
+def _realization_coord(n: int, what: str) -> tuple:
+    return (
+        "realization",
+        np.arange(n),
+        {"units": "1", "long_name": f"independent realisation ({what})"},
     )
 
 
 def make_k3_dataset(
     fits: xr.Dataset,
-    series: Mapping[float, Mapping[str, np.ndarray]],
+    series: Mapping[tuple[int, float], Mapping[str, np.ndarray]],
     cfg: Mapping,
     fits_path: str | os.PathLike = "fits dataset",
 ) -> xr.Dataset:
@@ -466,56 +525,85 @@ def make_k3_dataset(
     Parameters
     ----------
     fits : xarray.Dataset
-        ``results/fits.zarr`` with ``l0`` and ``g0`` (seeing).
+        ``results/fits.zarr`` with ``l0`` and ``g0`` (seeing): one optimum per seeing
+        (:func:`curvao.fits.reference_realization`), the loops' defocus and gain.
     series : mapping
-        ``{seeing: {"mirror_variance": (iterations,), "strehl": (iterations,)}}`` of the
-        loops that ran; a seeing without an entry (no finite l0) gets NaN.
+        ``{(realization, seeing): {"mirror_variance": (iterations,), "strehl":
+        (iterations,)}}`` of the loops that ran, realisations ``0 .. realizations.k3 -
+        1``; a (realisation, seeing) without an entry (no finite l0) gets NaN.
     cfg : mapping
         Validated configuration.
 
     Returns
     -------
     xarray.Dataset
-        ``l0``, ``g0`` (seeing); ``mirror_variance``, ``strehl`` (seeing, iteration);
-        ``variance_realisations`` (seeing, realisation) [rad2]; ``variance_mean``,
-        ``variance_std``, ``eq5_abscissa``, ``eq5_abscissa_std``, ``in_fit``,
-        ``defocus_eq5``, ``strehl_mean`` (seeing); scalars ``k3``, ``k3_uncertainty``.
+        ``l0``, ``g0`` (seeing); ``mirror_variance``, ``strehl`` (realization, seeing,
+        iteration); ``variance_estimates`` (realization, seeing, estimate) [rad2];
+        ``variance_mean``, ``variance_std``, ``eq5_abscissa``, ``eq5_abscissa_std``,
+        ``strehl_mean`` (realization, seeing); ``k3_realization``,
+        ``k3_realization_uncertainty`` (realization); from all realisations pooled
+        ``variance_mean_pooled``, ``variance_std_pooled``, ``eq5_abscissa_pooled``,
+        ``in_fit``, ``defocus_eq5`` (seeing) and the scalars ``k3``, ``k3_uncertainty``,
+        ``k3_spread`` (module notes).
+
+    Raises
+    ------
+    ValueError
+        If a series names a realisation outside ``0 .. realizations.k3 - 1``, or fewer
+        than two seeing values have a finite l0 and a loop.
     """
     require(fits, fits_path, FITS_VARIABLES, ordered=False)
     k3cfg = cfg["adaptive"]["k3"]
     n_it, start, window = (int(k3cfg[k]) for k in ("iterations", "start", "window"))
+    n_real = realization_count(cfg, "k3")
     seeing_values = np.asarray(fits["seeing"].values, dtype=float)
     ns = seeing_values.size
     l0 = np.asarray(fits["l0"].transpose("seeing").values, dtype=float)
     g0 = np.asarray(fits["g0"].transpose("seeing").values, dtype=float)
-    var_series = np.full((ns, n_it), np.nan)
-    strehl_series = np.full((ns, n_it), np.nan)
-    for i, s in enumerate(seeing_values):
-        hit = [v for key, v in series.items() if abs(float(key) - s) < 1e-9]
-        if hit:
-            var_series[i] = hit[0]["mirror_variance"]
-            strehl_series[i] = hit[0]["strehl"]
-    real = np.full((ns, n_it - start), np.nan)
-    for i in range(ns):
-        if np.all(np.isfinite(var_series[i])):
-            real[i] = k3_realisations(var_series[i], start, window)
-    with np.errstate(invalid="ignore"):
-        mean = np.mean(real, axis=1)
-        std = np.std(real, axis=1, ddof=1) if real.shape[1] > 1 else np.zeros(ns)
+    var_series = np.full((n_real, ns, n_it), np.nan)
+    strehl_series = np.full((n_real, ns, n_it), np.nan)
+    for (r, key), values in series.items():
+        if not 0 <= int(r) < n_real:
+            raise ValueError(
+                f"k3 series of realisation {r}: realizations.k3 = {n_real} allows 0 .. {n_real - 1}"
+            )
+        hit = np.flatnonzero(np.abs(seeing_values - float(key)) < 1e-9)
+        if hit.size:
+            var_series[int(r), hit[0]] = values["mirror_variance"]
+            strehl_series[int(r), hit[0]] = values["strehl"]
+    est = np.full((n_real, ns, n_it - start), np.nan)
+    for r, i in np.ndindex(n_real, ns):
+        if np.all(np.isfinite(var_series[r, i])):
+            est[r, i] = variance_estimates(var_series[r, i], start, window)
     lam_s = float(cfg["wfs"]["wavelength_m"])
     ratio = float(cfg["telescope"]["focal_ratio"])
     n_sub = _n_sub(cfg)
-    in_fit = np.isfinite(mean) & np.isfinite(l0)
+    discard = min(int(cfg["loop"]["discard_iterations"]), n_it - 1)
+    mean, std, x = (np.full((n_real, ns), np.nan) for _ in range(3))
+    strehl_mean = np.full((n_real, ns), np.nan)
+    k3_r, k3_r_err = np.full(n_real, np.nan), np.full(n_real, np.nan)
+    for r in range(n_real):
+        mean[r], std[r] = _mean_std(est[r])
+        x[r] = eq5_abscissa(mean[r], lam_s, ratio, n_sub)
+        if (np.isfinite(mean[r]) & np.isfinite(l0)).sum() >= 2:
+            k3_r[r], k3_r_err[r], _ = fit_k3(mean[r], l0, lam_s, ratio, n_sub)
+        strehl_mean[r] = np.mean(strehl_series[r][:, discard:], axis=1)
+    # the pooled fit: per seeing, all realisations' estimates together
+    pooled_mean, pooled_std = _mean_std(
+        np.ascontiguousarray(est.transpose(1, 0, 2)).reshape(ns, -1)
+    )
+    in_fit = np.isfinite(pooled_mean) & np.isfinite(l0)
     if in_fit.sum() < 2:
         raise ValueError(
             f"{fits_path}: only {int(in_fit.sum())} seeing value(s) have a finite l0 and a k3 "
             "loop; the k3 fit needs at least 2"
         )
-    k3, k3_err, x = fit_k3(mean, l0, lam_s, ratio, n_sub)
-    x_std = 0.6 * x * std / mean  # first order: x ~ var^(3/5)
-    discard = min(int(cfg["loop"]["discard_iterations"]), n_it - 1)
+    k3, k3_err, x_pooled = fit_k3(pooled_mean, l0, lam_s, ratio, n_sub)
+    k3_mean, k3_spread = _summary(k3_r)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        x_std = 0.6 * x * std / mean  # first order: x ~ var^(3/5)
     seeing_coord = fits["seeing"]
-    realisation = np.arange(start, n_it)
+    per_seeing = ("realization", "seeing")
     ds = xr.Dataset(
         {
             "l0": _var(
@@ -523,64 +611,102 @@ def make_k3_dataset(
             ),
             "g0": _var("seeing", g0, "1", "optimal gain of the sweep (fits.zarr), k3 loop gain"),
             "mirror_variance": _var(
-                ("seeing", "iteration"),
+                (*per_seeing, "iteration"),
                 var_series,
                 "rad2",
                 "mirror phase (2 k I V) spatial variance at the sensing wavelength",
             ),
             "strehl": _var(
-                ("seeing", "iteration"),
+                (*per_seeing, "iteration"),
                 strehl_series,
                 "1",
                 "instantaneous Strehl at the imaging wavelength",
             ),
-            "variance_realisations": _var(
-                ("seeing", "realisation"),
-                real,
+            "variance_estimates": _var(
+                (*per_seeing, "estimate"),
+                est,
                 "rad2",
                 "mirror-phase variance averaged over the window before each iteration",
             ),
-            "variance_mean": _var("seeing", mean, "rad2", "mean of the windowed variances"),
+            "variance_mean": _var(per_seeing, mean, "rad2", "mean of the windowed variances"),
             "variance_std": _var(
-                "seeing", std, "rad2", "standard deviation of the windowed variances"
+                per_seeing, std, "rad2", "standard deviation of the windowed variances"
             ),
             "eq5_abscissa": _var(
-                "seeing",
+                per_seeing,
                 x,
                 "m",
                 "Eq. 5 abscissa lambda_S (f/D)^2 sqrt(N) sigma^(6/5) of the mean variance",
             ),
             "eq5_abscissa_std": _var(
-                "seeing",
+                per_seeing,
                 x_std,
                 "m",
                 "spread of the Eq. 5 abscissa (first order, 3/5 x relative std)",
             ),
-            "in_fit": _var("seeing", in_fit, "1", "point (eq5_abscissa, l0) used in the k3 fit"),
-            "defocus_eq5": _var("seeing", k3 * x, "m", "defocus given by Eq. 5, k3 x abscissa"),
             "strehl_mean": _var(
-                "seeing",
-                np.mean(strehl_series[:, discard:], axis=1),
+                per_seeing,
+                strehl_mean,
                 "1",
                 "long-exposure Strehl of the k3 loop after the discarded iterations",
             ),
+            "k3_realization": _var(
+                "realization", k3_r, "1", "k3 of each realisation's own fit (its variance_mean)"
+            ),
+            "k3_realization_uncertainty": _var(
+                "realization", k3_r_err, "1", "standard error of k3_realization"
+            ),
+            "variance_mean_pooled": _var(
+                "seeing",
+                pooled_mean,
+                "rad2",
+                "mean of the windowed variances of all realisations together",
+            ),
+            "variance_std_pooled": _var(
+                "seeing",
+                pooled_std,
+                "rad2",
+                "standard deviation of the windowed variances of all realisations together",
+            ),
+            "eq5_abscissa_pooled": _var(
+                "seeing",
+                x_pooled,
+                "m",
+                "Eq. 5 abscissa lambda_S (f/D)^2 sqrt(N) sigma^(6/5) of variance_mean_pooled",
+            ),
+            "in_fit": _var(
+                "seeing", in_fit, "1", "point (eq5_abscissa_pooled, l0) used in the k3 fit"
+            ),
+            "defocus_eq5": _var(
+                "seeing", k3 * x_pooled, "m", "defocus given by Eq. 5, k3 x eq5_abscissa_pooled"
+            ),
             "k3": _var(
-                (), k3, "1", "Eq. 5 coefficient k3: least-squares slope of l0 vs eq5_abscissa"
+                (),
+                k3,
+                "1",
+                "Eq. 5 coefficient k3: least-squares slope of l0 vs eq5_abscissa_pooled",
             ),
             "k3_uncertainty": _var(
                 (), k3_err, "1", "standard error of k3 (residual scatter, n - 1 degrees of freedom)"
             ),
+            "k3_spread": _var(
+                (),
+                k3_spread,
+                "1",
+                "standard deviation of k3_realization over realisations (ddof 1)",
+            ),
         },
         coords={
+            "realization": _realization_coord(n_real, "Sec. 4 screen and noise seeds"),
             "seeing": ("seeing", seeing_values, dict(seeing_coord.attrs) or dict(_SEEING)),
             "iteration": (
                 "iteration",
                 np.arange(n_it),
                 {"units": "1", "long_name": "loop iteration"},
             ),
-            "realisation": (
-                "realisation",
-                realisation,
+            "estimate": (
+                "estimate",
+                np.arange(start, n_it),
                 {
                     "units": "1",
                     "long_name": "iteration before which the windowed variance is taken",
@@ -591,7 +717,10 @@ def make_k3_dataset(
             "title": "curvao Sec. 4 k3 calibration (Eq. 5) from the mirror-phase variance",
             "k3": k3,
             "k3_uncertainty": k3_err,
+            "k3_spread": float(k3_spread),
+            "k3_mean": float(k3_mean),
             "fit_points": int(in_fit.sum()),
+            "realizations": n_real,
             "iterations": n_it,
             "start": start,
             "window": window,
@@ -600,10 +729,17 @@ def make_k3_dataset(
             "sensing_wavelength_m": lam_s,
             "focal_ratio": ratio,
             "n_subapertures": n_sub,
-            "screen": f"generated, rng([seed, 1]), {list(cfg['adaptive']['screen_pixels'])} px",
+            "screen": _screen_attr(cfg),
         },
     )
     return ds
+
+
+def _screen_attr(cfg: Mapping) -> str:
+    return (
+        f"generated, rng(stream_key([seed, 1], realization)), "
+        f"{list(cfg['adaptive']['screen_pixels'])} px"
+    )
 
 
 # ---------------------------------------------------------------------------------------
@@ -820,10 +956,9 @@ def plan_scenarios(
     return out
 
 
-def _scenario_seed(seed: int, name: str, mode: str) -> np.random.SeedSequence:
-    return np.random.SeedSequence(
-        [int(seed), 3, zlib.crc32(name.encode()), zlib.crc32(mode.encode())]
-    )
+def _scenario_seed(seed: int, name: str, mode: str, realization: int = 0) -> np.random.SeedSequence:
+    key = [int(seed), 3, zlib.crc32(name.encode()), zlib.crc32(mode.encode())]
+    return stream_seed(key, realization)
 
 
 def run_scenario(
@@ -834,13 +969,15 @@ def run_scenario(
     k3: float,
     make: Callable[[float], tuple[CurvatureSensor, np.ndarray]],
     bank_defocus: Sequence[float],
+    realization: int = 0,
 ) -> dict[str, np.ndarray]:
     """One scenario run, defocus ``adjusted`` by the controller or ``held``.
 
     Parameters
     ----------
     system : System
-        The Sec. 4 system (:func:`adaptive_system`).
+        The Sec. 4 system of the realisation (:func:`adaptive_system` with
+        ``realization``): its screen is the run's turbulence.
     scenario : Scenario
     mode : {"adjusted", "held"}
     plan : ScenarioPlan
@@ -851,6 +988,8 @@ def run_scenario(
         ``make(defocus) -> (sensor, command matrix)`` for a bank defocus (cache it).
     bank_defocus : sequence of float
         Defocus values of the bank [m].
+    realization : int
+        Realisation of the photon-noise stream (``system`` holds its screen).
 
     Returns
     -------
@@ -888,7 +1027,7 @@ def run_scenario(
         seeing_series,
         plan.gain,
         scenario.magnitude,
-        _scenario_seed(int(cfg["seed"]), scenario.name, mode),
+        _scenario_seed(int(cfg["seed"]), scenario.name, mode, realization),
         controller=controller,
         zero_point_per=scenario.zero_point_per,
     )
@@ -919,12 +1058,13 @@ def _pad(values: Sequence[np.ndarray], length: int) -> np.ndarray:
 
 def make_adaptive_dataset(
     scenarios: Sequence[Scenario],
-    plans: Mapping[str, ScenarioPlan],
-    runs: Mapping[tuple[str, str], Mapping[str, np.ndarray]],
+    plans: Mapping[tuple[int, str], ScenarioPlan],
+    runs: Mapping[tuple[int, str, str], Mapping[str, np.ndarray]],
     cfg: Mapping,
     k3: float,
     k3_uncertainty: float,
     k2: float,
+    k3_spread: float = float("nan"),
 ) -> xr.Dataset:
     """The Sec. 4 scenario store.
 
@@ -932,40 +1072,59 @@ def make_adaptive_dataset(
     ----------
     scenarios : sequence of Scenario
     plans : mapping
-        ``{name: ScenarioPlan}``.
+        ``{(realization, name): ScenarioPlan}`` for realisations ``0 ..
+        realizations.adaptive - 1``.
     runs : mapping
-        ``{(name, mode): run_scenario output}`` for every scenario and mode.
+        ``{(realization, name, mode): run_scenario output}`` for every realisation,
+        scenario and mode.
     cfg : mapping
-    k3, k3_uncertainty, k2 : float
+    k3, k3_uncertainty, k2, k3_spread : float
         Coefficients used (recorded as attributes).
 
     Returns
     -------
     xarray.Dataset
-        Dims (scenario, mode, iteration) and (scenario, step); see the module notes.
-        Scenarios shorter than the longest are NaN-padded.
+        Dims (realization, scenario, mode, iteration), (scenario, step) and the
+        summaries over realisations; see the module notes. Scenarios shorter than the
+        longest are NaN-padded.
     """
     ad = cfg["adaptive"]
     per = int(ad["iterations_per_seeing"])
     rate = float(ad["rate_hz"])
+    n_real = realization_count(cfg, "adaptive")
+    reals = range(n_real)
     names = [s.name for s in scenarios]
     n_it = max(len(s.steps) for s in scenarios) * per
     n_step = max(len(s.steps) for s in scenarios)
 
     def stack(key: str) -> np.ndarray:
-        return np.stack([_pad([runs[(s, m)][key] for m in MODES], n_it) for s in names])
+        return np.stack(
+            [
+                np.stack([_pad([runs[(r, s, m)][key] for m in MODES], n_it) for s in names])
+                for r in reals
+            ]
+        )
 
-    seeing_it = _pad([runs[(s, MODES[0])]["seeing"] for s in names], n_it)
-    switches = np.array([[int(runs[(s, m)]["switches"]) for m in MODES] for s in names])
+    def plan_values(field: str) -> np.ndarray:
+        return np.array([[getattr(plans[(r, s)], field) for s in names] for r in reals])
+
+    seeing_it = _pad([runs[(0, s, MODES[0])]["seeing"] for s in names], n_it)
+    switches = np.array(
+        [[[int(runs[(r, s, m)]["switches"]) for m in MODES] for s in names] for r in reals]
+    )
     running = stack("strehl_running")
     last = np.array([len(s.steps) * per - 1 for s in scenarios])
-    final = running[np.arange(len(names)), :, last]
+    final = np.stack([running[r][np.arange(len(names)), :, last] for r in reals])
+    gained = final[:, :, MODES.index("adjusted")] - final[:, :, MODES.index("held")]
+    final_mean, final_spread = _summary(final)
+    gained_mean, gained_spread = _summary(gained)
+    run_dims = ("realization", "scenario", "mode", "iteration")
     data = {
         "seeing": _var(
             ("scenario", "iteration"),
             seeing_it,
             "arcsec",
-            "seeing FWHM at 0.5 um during the iteration",
+            "seeing FWHM at 0.5 um during the iteration (the same in every realisation)",
         ),
         "seeing_step": _var(
             ("scenario", "step"),
@@ -973,67 +1132,88 @@ def make_adaptive_dataset(
             "arcsec",
             "seeing FWHM at 0.5 um of each step of the sequence",
         ),
-        "defocus": _var(
-            ("scenario", "mode", "iteration"), stack("defocus"), "m", f"{_DEFOCUS_LONG} in use"
-        ),
+        "defocus": _var(run_dims, stack("defocus"), "m", f"{_DEFOCUS_LONG} in use"),
         "strehl": _var(
-            ("scenario", "mode", "iteration"),
-            stack("strehl"),
-            "1",
-            "instantaneous Strehl at the imaging wavelength",
+            run_dims, stack("strehl"), "1", "instantaneous Strehl at the imaging wavelength"
         ),
         "strehl_running": _var(
-            ("scenario", "mode", "iteration"),
+            run_dims,
             running,
             "1",
             "running average of the Strehl at the imaging wavelength from the first iteration",
         ),
         "mirror_variance": _var(
-            ("scenario", "mode", "iteration"),
+            run_dims,
             stack("mirror_variance"),
             "rad2",
             "mirror phase (2 k I V) spatial variance at the sensing wavelength",
         ),
         "residual_rms": _var(
-            ("scenario", "mode", "iteration"),
+            run_dims,
             stack("residual_rms"),
             "rad",
             "residual phase rms at the sensing wavelength",
         ),
         "strehl_final": _var(
-            ("scenario", "mode"),
+            ("realization", "scenario", "mode"),
             final,
             "1",
             "average Strehl at the imaging wavelength over the whole run",
         ),
-        "switches": _var(("scenario", "mode"), switches, "1", "number of defocus changes"),
+        "switches": _var(
+            ("realization", "scenario", "mode"), switches, "1", "number of defocus changes"
+        ),
+        "strehl_gained": _var(
+            ("realization", "scenario"),
+            gained,
+            "1",
+            "strehl_final adjusted minus held: the average Strehl gained by adjusting",
+        ),
+        "strehl_final_mean": _var(
+            ("scenario", "mode"), final_mean, "1", "strehl_final, mean over realisations"
+        ),
+        "strehl_final_spread": _var(
+            ("scenario", "mode"),
+            final_spread,
+            "1",
+            "strehl_final, standard deviation over realisations (ddof 1)",
+        ),
+        "strehl_gained_mean": _var(
+            "scenario", gained_mean, "1", "strehl_gained, mean over realisations"
+        ),
+        "strehl_gained_spread": _var(
+            "scenario",
+            gained_spread,
+            "1",
+            "strehl_gained, standard deviation over realisations (ddof 1)",
+        ),
         "gain": _var(
             "scenario",
-            [plans[s].gain for s in names],
+            plan_values("gain")[0],
             "1",
             "integrator gain (g0 at the mean seeing)",
         ),
         "gain_seeing": _var(
             "scenario",
-            [plans[s].gain_seeing for s in names],
+            plan_values("gain_seeing")[0],
             "arcsec",
             "sweep seeing closest to the mean seeing, whose g0 is the gain",
         ),
         "initial_defocus": _var(
-            "scenario",
-            [plans[s].initial_defocus for s in names],
+            ("realization", "scenario"),
+            plan_values("initial_defocus"),
             "m",
             "initial defocus: Eq. 4 snapped to the bank",
         ),
         "initial_defocus_eq4": _var(
-            "scenario",
-            [plans[s].initial_defocus_eq4 for s in names],
+            ("realization", "scenario"),
+            plan_values("initial_defocus_eq4"),
             "m",
             "initial defocus given by Eq. 4 before snapping",
         ),
         "initial_theta50": _var(
-            "scenario",
-            [plans[s].theta50 for s in names],
+            ("realization", "scenario"),
+            plan_values("theta50"),
             "arcsec",
             "theta50 of the long-exposure image at the initial seeing (imaging wavelength)",
         ),
@@ -1051,6 +1231,7 @@ def make_adaptive_dataset(
             rec_t.append(np.asarray(s.recording[0]))
             rec_s.append(np.asarray(s.recording[1]))
     coords = {
+        "realization": _realization_coord(n_real, "Sec. 4 screen and noise seeds"),
         "scenario": (
             "scenario",
             np.array(names, dtype=object),
@@ -1137,7 +1318,9 @@ def make_adaptive_dataset(
             "title": "curvao Sec. 4 runs: defocus adjusted during the loop vs held",
             "k3": float(k3),
             "k3_uncertainty": float(k3_uncertainty),
+            "k3_spread": float(k3_spread),
             "k2": float(k2),
+            "realizations": n_real,
             "rate_hz": rate,
             "iterations_per_seeing": per,
             "controller_start": int(ctl["start"]),
@@ -1146,7 +1329,7 @@ def make_adaptive_dataset(
             "controller_bounds_m": [float(v) for v in ctl["bounds_m"]],
             "science_wavelength_m": float(cfg["loop"]["science_wavelength_m"]),
             "sensing_wavelength_m": float(cfg["wfs"]["wavelength_m"]),
-            "screen": f"generated, rng([seed, 1]), {list(ad['screen_pixels'])} px",
+            "screen": _screen_attr(cfg),
             "photon_noise": bool(cfg["source"]["photon_noise"]),
         },
     )
@@ -1158,12 +1341,16 @@ def make_adaptive_dataset(
 
 
 class _Context:
-    """What a worker process keeps between tasks: the Sec. 4 system, the bank, sensors."""
+    """What a worker process keeps between tasks: the Sec. 4 systems, the bank, sensors."""
+
+    #: Sec. 4 systems of realisations > 0 kept at once (one screen each).
+    kept_screens = 4
 
     def __init__(self, system_path: str, bank_path: str, cfg: Mapping):
         from .longexposure import load_system
         from .store import open_store
 
+        self.cfg = cfg
         self.system = adaptive_system(load_system(system_path, dict(cfg)), cfg)
         bank = open_store(bank_path)
         try:
@@ -1172,6 +1359,18 @@ class _Context:
             bank.close()
         self.bank_defocus = [float(v) for v in self.bank["defocus"].values]
         self._made: dict[str, tuple[CurvatureSensor, np.ndarray]] = {}
+        self._systems: dict[int, System] = {}
+
+    def system_of(self, realization: int) -> System:
+        """The Sec. 4 system on the screen of ``realization`` (realisation 0: ``system``)."""
+        r = int(realization)
+        if r == 0:
+            return self.system
+        if r not in self._systems:
+            if len(self._systems) >= self.kept_screens:
+                self._systems.pop(next(iter(self._systems)))
+            self._systems[r] = adaptive_system(self.system, self.cfg, realization=r)
+        return self._systems[r]
 
     def make(self, defocus: float) -> tuple[CurvatureSensor, np.ndarray]:
         """Sensor and command matrix at a bank defocus, built once."""
@@ -1200,14 +1399,18 @@ def k3_task(
     seeing_arcsec: float,
     defocus: float,
     gain: float,
-) -> tuple[float, dict[str, np.ndarray], float]:
-    """Worker task: one k3 loop; returns (seeing, series, seconds)."""
+    realization: int = 0,
+) -> tuple[int, float, dict[str, np.ndarray], float]:
+    """Worker task: one k3 loop; returns (realization, seeing, series, seconds)."""
     t0 = time.perf_counter()
     ctx = _context(system_path, bank_path, cfg)
     sensor, cmat = ctx.make(defocus)
-    res = run_k3_loop(ctx.system, cmat, seeing_arcsec, defocus, gain, sensor=sensor)
+    res = run_k3_loop(
+        ctx.system_of(realization), cmat, seeing_arcsec, defocus, gain, sensor=sensor,
+        realization=realization,
+    )  # fmt: skip
     out = {"mirror_variance": res.mirror_variance, "strehl": res.strehl_series}
-    return seeing_arcsec, out, time.perf_counter() - t0
+    return int(realization), seeing_arcsec, out, time.perf_counter() - t0
 
 
 def scenario_task(
@@ -1218,12 +1421,40 @@ def scenario_task(
     mode: str,
     plan: ScenarioPlan,
     k3: float,
-) -> tuple[str, str, dict[str, np.ndarray], float]:
-    """Worker task: one scenario run; returns (name, mode, series, seconds)."""
+    realization: int = 0,
+) -> tuple[int, str, str, dict[str, np.ndarray], float]:
+    """Worker task: one scenario run; returns (realization, name, mode, series, seconds)."""
     t0 = time.perf_counter()
     ctx = _context(system_path, bank_path, cfg)
-    out = run_scenario(ctx.system, scenario, mode, plan, k3, ctx.make, ctx.bank_defocus)
-    return scenario.name, mode, out, time.perf_counter() - t0
+    out = run_scenario(
+        ctx.system_of(realization), scenario, mode, plan, k3, ctx.make, ctx.bank_defocus,
+        realization,
+    )  # fmt: skip
+    return int(realization), scenario.name, mode, out, time.perf_counter() - t0
+
+
+def describe_loops(cfg: Mapping, loops: Sequence[tuple[float, int]]) -> str:
+    """One line: the number of loops, their iterations, and the iterations per Fresnel grid.
+
+    Parameters
+    ----------
+    cfg : mapping
+        Validated configuration (the grids of :func:`curvao.system.fresnel_grids`).
+    loops : sequence of (defocus [m], iterations)
+        One entry per loop; a defocus outside the bank counts as grid 0.
+    """
+    from .system import fresnel_grids
+
+    grids = fresnel_grids(dict(cfg))
+    bank = np.array(sorted(grids))
+    by_grid: dict[int, int] = {}
+    for defocus, iterations in loops:
+        near = np.flatnonzero(np.abs(bank - float(defocus)) < 1e-9)
+        n = grids[float(bank[near[0]])] if near.size else 0
+        by_grid[n] = by_grid.get(n, 0) + int(iterations)
+    total = sum(by_grid.values())
+    parts = ", ".join(f"{n} px: {it / 1e6:.3g} M" for n, it in sorted(by_grid.items()))
+    return f"{len(loops)} loops, {total / 1e6:.3g} M iterations; by Fresnel grid {parts}"
 
 
 def _run_tasks(
@@ -1287,7 +1518,8 @@ def run_k3_stage(
     n_workers: int = 1,
     report: Callable[[str], None] | None = None,
 ) -> xr.Dataset:
-    """The k3 loops of every seeing of ``fits.zarr`` with a finite l0, and the k3 dataset."""
+    """The k3 loops of every realisation and every seeing of ``fits.zarr`` with a finite
+    l0, and the k3 dataset."""
     report = report or log.info
     check_adaptive_config(cfg)
     fits = reference_realization(_open(fits_path))
@@ -1295,21 +1527,119 @@ def run_k3_stage(
     s = np.asarray(fits["seeing"].values, dtype=float)
     l0 = np.asarray(fits["l0"].transpose("seeing").values, dtype=float)
     g0 = np.asarray(fits["g0"].transpose("seeing").values, dtype=float)
+    n_real = realization_count(cfg, "k3")
+    order = [i for i in np.argsort(l0) if np.isfinite(l0[i]) and np.isfinite(g0[i])]
     tasks = [
-        (str(system_path), str(bank_path), dict(cfg), float(s[i]), float(l0[i]), float(g0[i]))
-        for i in np.argsort(l0)  # small defocus (large Fresnel grid) first
-        if np.isfinite(l0[i]) and np.isfinite(g0[i])
+        (str(system_path), str(bank_path), dict(cfg), float(s[i]), float(l0[i]), float(g0[i]), r)
+        for r in range(n_real)  # realisation by realisation: a worker keeps few screens
+        for i in order  # small defocus (large Fresnel grid) first
     ]
-    report(f"k3: {len(tasks)} loops of {cfg['adaptive']['k3']['iterations']} iterations")
+    n_it = int(cfg["adaptive"]["k3"]["iterations"])
+    report(
+        f"k3: {len(order)} seeing values x {n_real} realisations: "
+        + describe_loops(cfg, [(t[4], n_it) for t in tasks])
+        + f"; Sec. 4 screen {list(cfg['adaptive']['screen_pixels'])} px per realisation"
+    )
     out = _run_tasks(
         k3_task,
         tasks,
         n_workers,
         cfg["sweep"].get("scheduler_address"),
         report,
-        lambda r: f"k3 loop at {r[0]:.3f} arcsec",
+        lambda r: f"k3 loop at {r[1]:.3f} arcsec, realisation {r[0]}",
     )
-    return make_k3_dataset(fits, {r[0]: r[1] for r in out}, cfg, fits_path)
+    return make_k3_dataset(fits, {(r[0], r[1]): r[2] for r in out}, cfg, fits_path)
+
+
+def run_scenario_runs(
+    system_path: str | os.PathLike,
+    bank_path: str | os.PathLike,
+    fits_path: str | os.PathLike,
+    k3_path: str | os.PathLike,
+    cfg: Mapping,
+    scenarios: Sequence[Scenario],
+    n_workers: int = 1,
+    report: Callable[[str], None] | None = None,
+) -> tuple[dict, dict, dict[str, float]]:
+    """Every scenario in both modes for every realisation of ``realizations.adaptive``.
+
+    Returns
+    -------
+    plans : dict
+        ``{(realization, name): ScenarioPlan}``; the initial defocus from a long
+        exposure on the realisation's Sec. 4 screen.
+    runs : dict
+        ``{(realization, name, mode): run_scenario output}``.
+    coefficients : dict
+        ``k3``, ``k3_uncertainty``, ``k3_spread`` (of ``k3.zarr``; NaN spread for a
+        store without it) and ``k2`` (of ``fits.zarr``).
+    """
+    from .longexposure import image_grid_size
+
+    report = report or log.info
+    check_adaptive_config(cfg)
+    fits = reference_realization(_open(fits_path))
+    require(fits, fits_path, {**FITS_VARIABLES, "k2": ()}, ordered=False)
+    k3ds = _open(k3_path)
+    require(k3ds, k3_path, {"k3": (), "k3_uncertainty": ()})
+
+    def scalar(ds: xr.Dataset, name: str) -> float:
+        return float(np.asarray(ds[name].values).reshape(())) if name in ds else float("nan")
+
+    coefficients = {
+        "k3": scalar(k3ds, "k3"),
+        "k3_uncertainty": scalar(k3ds, "k3_uncertainty"),
+        "k3_spread": scalar(k3ds, "k3_spread"),
+        "k2": scalar(fits, "k2"),
+    }
+    n_real = realization_count(cfg, "adaptive")
+    ctx = _context(str(system_path), str(bank_path), cfg)
+    im = cfg["imaging"]
+    initial = sorted({round(sc.initial_seeing, 9) for sc in scenarios})
+    report(
+        f"initial defocus: {n_real} realisations x {len(initial)} initial seeing values = "
+        f"{n_real * len(initial)} long exposures of {im['exposure_iterations']} frames on a "
+        f"{image_grid_size(ctx.system.pupil, float(im['oversampling']))} px pupil grid"
+    )
+    t0 = time.perf_counter()
+    plans = {}
+    for r in range(n_real):
+        for name, p in plan_scenarios(ctx.system_of(r), scenarios, fits, ctx.bank_defocus).items():
+            plans[(r, name)] = p
+    for sc in scenarios:
+        p = plans[(0, sc.name)]
+        eq4 = ", ".join(f"{plans[(r, sc.name)].initial_defocus:.2f}" for r in range(n_real))
+        report(
+            f"{sc.name}: initial seeing {sc.initial_seeing:.3g} arcsec, theta50 {p.theta50:.3f} "
+            f"arcsec (realisation 0), Eq. 4 defocus per realisation {eq4} m, gain {p.gain:g} "
+            f"(g0 at {p.gain_seeing:.3g} arcsec)"
+        )
+    report(f"initial defocus of {len(scenarios)} runs in {time.perf_counter() - t0:.1f} s")
+    tasks = [
+        (str(system_path), str(bank_path), dict(cfg), sc, mode, plans[(r, sc.name)],
+         coefficients["k3"], r)
+        for r in range(n_real)  # realisation by realisation: a worker keeps few screens
+        for sc in scenarios
+        for mode in MODES
+    ]  # fmt: skip
+    per = int(cfg["adaptive"]["iterations_per_seeing"])
+    report(
+        f"{len(scenarios)} scenario runs x {len(MODES)} modes x {n_real} realisations: "
+        + describe_loops(cfg, [(t[5].initial_defocus, len(t[3].steps) * per) for t in tasks])
+        + " (adjusted runs counted at their initial defocus)"
+    )
+    out = _run_tasks(
+        scenario_task,
+        tasks,
+        n_workers,
+        cfg["sweep"].get("scheduler_address"),
+        report,
+        lambda r: (
+            f"{r[1]} ({r[2]}, realisation {r[0]}): final average Strehl "
+            f"{r[3]['strehl_running'][-1]:.3f}"
+        ),
+    )
+    return plans, {(r[0], r[1], r[2]): r[3] for r in out}, coefficients
 
 
 def run_adaptive_stage(
@@ -1321,40 +1651,11 @@ def run_adaptive_stage(
     n_workers: int = 1,
     report: Callable[[str], None] | None = None,
 ) -> xr.Dataset:
-    """Every scenario in both modes, and the scenario dataset."""
-    report = report or log.info
-    check_adaptive_config(cfg)
-    fits = reference_realization(_open(fits_path))
-    require(fits, fits_path, {**FITS_VARIABLES, "k2": ()}, ordered=False)
-    k3ds = _open(k3_path)
-    require(k3ds, k3_path, {"k3": (), "k3_uncertainty": ()})
-    k3 = float(np.asarray(k3ds["k3"].values).reshape(()))
-    k3_err = float(np.asarray(k3ds["k3_uncertainty"].values).reshape(()))
+    """Every scenario in both modes and every realisation, and the scenario dataset."""
     scenarios = expand_scenarios(cfg)
-    ctx = _context(str(system_path), str(bank_path), cfg)
-    t0 = time.perf_counter()
-    plans = plan_scenarios(ctx.system, scenarios, fits, ctx.bank_defocus)
-    for sc in scenarios:
-        p = plans[sc.name]
-        report(
-            f"{sc.name}: initial seeing {sc.initial_seeing:.3g} arcsec, theta50 {p.theta50:.3f} "
-            f"arcsec, Eq. 4 defocus {p.initial_defocus_eq4:.3f} m -> {p.initial_defocus:.2f} m, "
-            f"gain {p.gain:g} (g0 at {p.gain_seeing:.3g} arcsec)"
-        )
-    report(f"initial defocus of {len(scenarios)} runs in {time.perf_counter() - t0:.1f} s")
-    tasks = [
-        (str(system_path), str(bank_path), dict(cfg), sc, mode, plans[sc.name], k3)
-        for sc in scenarios
-        for mode in MODES
-    ]
-    out = _run_tasks(
-        scenario_task,
-        tasks,
-        n_workers,
-        cfg["sweep"].get("scheduler_address"),
-        report,
-        lambda r: f"{r[0]} ({r[1]}): final average Strehl {r[2]['strehl_running'][-1]:.3f}",
+    plans, runs, c = run_scenario_runs(
+        system_path, bank_path, fits_path, k3_path, cfg, scenarios, n_workers, report
     )
-    runs = {(r[0], r[1]): r[2] for r in out}
-    k2 = float(np.asarray(fits["k2"].values).reshape(()))
-    return make_adaptive_dataset(scenarios, plans, runs, cfg, k3, k3_err, k2)
+    return make_adaptive_dataset(
+        scenarios, plans, runs, cfg, c["k3"], c["k3_uncertainty"], c["k2"], c["k3_spread"]
+    )

@@ -160,6 +160,9 @@ def _key_numbers(ds: xr.Dataset) -> list[str]:
         k3 = float(ds["k3"].values)
         unc = float(ds["k3_uncertainty"].values) if "k3_uncertainty" in names else math.nan
         out.append(f"  k3 = {_num(k3)} +- {_num(unc)}  (paper: 1.2 +- 0.1)")
+        if "k3_spread" in names and "realization" in ds.dims:
+            spread = float(ds["k3_spread"].values)
+            out.append(f"  k3 sd over {ds.sizes['realization']} realisations: {_num(spread)}")
     if "constant_defocus" in names and "policy" in ds.coords:
         held = ", ".join(
             f"{p} {_num(v)} m"

@@ -22,10 +22,13 @@ if __name__ == "__main__":
     ds.attrs.update(store.provenance(smk.config, "k3"))
     store.write_store(ds, smk.output[0])
     log.info(
-        "k3 = %.4f +- %.4f from %d points; wrote %s in %.1f s",
+        "k3 = %.4f +- %.4f from %d points (all %d realisations), sd over realisations %.4f; "
+        "wrote %s in %.1f s",
         ds.attrs["k3"],
         ds.attrs["k3_uncertainty"],
         ds.attrs["fit_points"],
+        ds.attrs["realizations"],
+        ds.attrs["k3_spread"],
         smk.output[0],
         time.perf_counter() - start,
     )

@@ -26,6 +26,12 @@ if __name__ == "__main__":
     )
     ds.attrs.update(store.provenance(smk.config, "adaptive"))
     store.write_store(ds, smk.output[0])
-    final = ds["strehl_final"].to_pandas()
-    log.info("average Strehl over each run:\n%s", final.to_string())
+    final = ds["strehl_final_mean"].to_pandas()
+    spread = ds["strehl_final_spread"].to_pandas()
+    log.info(
+        "average Strehl over each run, mean over %d realisations:\n%s\nstandard deviation:\n%s",
+        ds.sizes["realization"],
+        final.to_string(),
+        spread.to_string(),
+    )
     log.info("wrote %s in %.1f s", smk.output[0], time.perf_counter() - start)
