@@ -10,6 +10,7 @@ that the figure rules write PNG and PDF from the store alone.
 from __future__ import annotations
 
 import copy
+import itertools
 import subprocess
 import sys
 from pathlib import Path
@@ -21,6 +22,7 @@ import xarray as xr
 
 from curvao import scenarios as S
 from curvao.config import load_config
+from curvao.figures import format_plus_minus
 from curvao.figures_adaptive import plot_fig3, plot_scenario_figure
 from curvao.store import provenance, write_store
 
@@ -46,15 +48,15 @@ def synthetic_store(cfg: dict, recording: bool = False) -> xr.Dataset:
     per = int(c["adaptive"]["iterations_per_seeing"])
     rng = np.random.default_rng(0)
     runs, plans = {}, {}
-    for k, sc in enumerate(runs_cfg):
+    for r, (k, sc) in itertools.product(range(c["realizations"]["adaptive"]), enumerate(runs_cfg)):
         n = len(sc.steps) * per
-        plans[sc.name] = S.ScenarioPlan(0.3, 0.4, 0.5, 0.47, 0.8)
+        plans[(r, sc.name)] = S.ScenarioPlan(0.3, 0.4, 0.5, 0.47, 0.8)
         for j, mode in enumerate(S.MODES):
             strehl = np.clip(0.6 - 0.2 * j + 0.05 * rng.standard_normal(n) - 0.02 * k, 0, 1)
             defocus = np.full(n, 0.5)
             if mode == "adjusted":
-                defocus[n // 2 :] = 1.0
-            runs[(sc.name, mode)] = {
+                defocus[n // (2 + r) :] = 1.0  # the realisations switch at different times
+            runs[(r, sc.name, mode)] = {
                 "seeing": np.repeat(sc.steps, per),
                 "defocus": defocus,
                 "strehl": strehl,
@@ -63,7 +65,7 @@ def synthetic_store(cfg: dict, recording: bool = False) -> xr.Dataset:
                 "residual_rms": np.ones(n),
                 "switches": int(mode == "adjusted"),
             }
-    ds = S.make_adaptive_dataset(runs_cfg, plans, runs, c, 1.23, 0.08, 0.7)
+    ds = S.make_adaptive_dataset(runs_cfg, plans, runs, c, 1.23, 0.08, 0.7, 0.05)
     ds.attrs.update(provenance(c, "adaptive"))
     return ds
 
@@ -79,28 +81,38 @@ def test_scenario_figure_draws_the_stored_series(cfg, number):
     ax_s, ax_l = fig.axes[:2]
     i = int(np.flatnonzero(ds.figure.values == number)[0])
     run = ds.isel(scenario=i)
+    assert run.sizes["realization"] == 2
     by_style = {line.get_linestyle(): line for line in ax_s.get_lines()}
-    np.testing.assert_allclose(
-        by_style["-"].get_ydata(), run.strehl_running.sel(mode="adjusted").values
-    )
-    np.testing.assert_allclose(
-        by_style[":"].get_ydata(), run.strehl_running.sel(mode="held").values
-    )
+    # lines: the mean over realisations; bands: +- one standard deviation
+    mean = run.strehl_running.mean("realization")
+    sd = run.strehl_running.std("realization", ddof=1)
+    np.testing.assert_allclose(by_style["-"].get_ydata(), mean.sel(mode="adjusted").values)
+    np.testing.assert_allclose(by_style[":"].get_ydata(), mean.sel(mode="held").values)
+    bands = [c.get_paths()[0].vertices for c in ax_s.collections]
+    assert len(bands) == 2
+    for band, mode in zip(bands, ("adjusted", "held"), strict=True):
+        top, bottom = (mean + sd).sel(mode=mode).values, (mean - sd).sel(mode=mode).values
+        assert band[:, 1].max() == pytest.approx(top.max()) and band[:, 1].min() == pytest.approx(
+            bottom.min()
+        )
     circles = [line for line in ax_s.get_lines() if line.get_marker() == "o"]
     assert len(circles) == 1
     x = circles[0].get_xdata().astype(int)
     np.testing.assert_allclose(circles[0].get_ydata(), run.seeing.values[x] / 2)
     defocus = {line.get_linestyle(): line for line in ax_l.get_lines() if line.get_marker() != "o"}
-    np.testing.assert_allclose(defocus["-"].get_ydata(), run.defocus.sel(mode="adjusted").values)
-    np.testing.assert_allclose(defocus[":"].get_ydata(), run.defocus.sel(mode="held").values)
+    mean_l = run.defocus.mean("realization")
+    np.testing.assert_allclose(defocus["-"].get_ydata(), mean_l.sel(mode="adjusted").values)
+    np.testing.assert_allclose(defocus[":"].get_ydata(), mean_l.sel(mode="held").values)
     seeing_circles = [line for line in ax_l.get_lines() if line.get_marker() == "o"]
     np.testing.assert_allclose(seeing_circles[0].get_ydata(), run.seeing.values[x])
     labels = [t.get_text() for t in fig.legends[0].get_texts()]
     final = run.strehl_final.sel(mode="held").values
     assert any("adjusted" in t for t in labels)
-    assert any(f"held at 0.5 m, average {float(final):.2f}" in t for t in labels)
+    average = format_plus_minus(final.mean(), final.std(ddof=1))
+    assert any(f"held at 0.5 m, average {average}" in t for t in labels), labels
     assert ax_s.get_ylim() == (0.0, 1.0)
-    assert "k3 = 1.23 ± 0.08" in fig.get_suptitle()
+    assert "k3 = 1.23 ± 0.08 (sd 0.05 over realisations)" in fig.get_suptitle()
+    assert "mean ± sd of 2 realisations" in fig.get_suptitle()
     assert f"Fig. {number}" in fig.get_suptitle()
 
 
@@ -121,7 +133,7 @@ def test_fig6_colours_the_magnitudes(cfg):
     }
     assert all(len(v) == 2 for v in colours.values())  # adjusted and held per magnitude
     blue = {line.get_linestyle(): line for line in colours[mcolors.to_hex("blue")]}
-    run = ds.sel(scenario="faint_m11")
+    run = ds.sel(scenario="faint_m11").mean("realization")
     np.testing.assert_allclose(blue["-"].get_ydata(), run.strehl_running.sel(mode="adjusted"))
 
 

@@ -12,7 +12,9 @@ the Agg canvas without :mod:`matplotlib.pyplot` and is pure (dataset in, figure 
   the defocus adjusted (solid) and held at its initial value (dotted), seeing / 2 as
   circles. Right: the defocus in use, seeing as circles. One colour per star magnitude
   (Fig. 6: 5 black, 9 magenta, 11 blue, as in the paper). The paper's Fig. 6 has only
-  the left panel; the right one is added to show what the controller did.
+  the left panel; the right one is added to show what the controller did. With several
+  realisations the lines are the mean over realisations and the shaded bands +- one
+  standard deviation; the legend gives the final average Strehl as mean +- sd.
 
 Units: seeing in arcsec at 0.5 um, defocus in m, time in s, as in the store.
 """
@@ -70,6 +72,20 @@ def _require(ds: xr.Dataset, names: Iterable[str], what: str) -> None:
 
 def _colour(magnitude: float, k: int) -> str:
     return MAGNITUDE_COLOURS.get(float(magnitude), _CYCLE[k % len(_CYCLE)])
+
+
+def _with_realization(ds: xr.Dataset) -> xr.Dataset:
+    """The store with a ``realization`` dimension (a store without one is one realisation)."""
+    if "realization" in ds.dims:
+        return ds
+    return ds.expand_dims(realization=[0])
+
+
+def _mean_sd(values: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+    """Mean over axis 0 and the sample standard deviation (None for one realisation)."""
+    values = np.asarray(values, dtype=float)
+    mean = np.mean(values, axis=0)
+    return mean, (np.std(values, axis=0, ddof=1) if values.shape[0] > 1 else None)
 
 
 def _step_seconds(ds: xr.Dataset) -> float:
@@ -130,7 +146,10 @@ def plot_fig3(ds: xr.Dataset) -> Figure:
         ylabel="seeing FWHM at 0.5 µm [arcsec]",
         ylim=(0.0, None),
     )
-    ax.set_title(f"Seeing sequences used ({step_s:g} s per step)", fontsize=11)
+    title = f"Seeing sequences used ({step_s:g} s per step)"
+    if ds.sizes.get("realization", 1) > 1:
+        title += f",\nthe same in all {ds.sizes['realization']} realisations"
+    ax.set_title(title, fontsize=11)
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=9)
     if has_rec:
@@ -185,6 +204,7 @@ def plot_scenario_figure(ds: xr.Dataset, figure: int) -> Figure:
     -------
     matplotlib.figure.Figure
         Two axes (Strehl, defocus), legend below; x: iteration, top axis: time [s].
+        Lines: mean over realisations; bands (several realisations): +- one sd.
 
     Raises
     ------
@@ -192,6 +212,8 @@ def plot_scenario_figure(ds: xr.Dataset, figure: int) -> Figure:
         If a variable is missing or no scenario is marked for ``figure``.
     """
     _require(ds, ADAPTIVE_VARIABLES, "adaptive store")
+    ds = _with_realization(ds)
+    n_real = ds.sizes["realization"]
     idx = _scenario_indices(ds, figure)
     modes = [str(m) for m in ds["mode"].values]
     if "adjusted" not in modes or "held" not in modes:
@@ -210,17 +232,22 @@ def plot_scenario_figure(ds: xr.Dataset, figure: int) -> Figure:
         colour = _colour(mag, k)
         tag = f"m = {mag:g}" if len(idx) > 1 else names[i]
         for mode, style in (("adjusted", "-"), ("held", ":")):
-            run = ds.isel(scenario=i).sel(mode=mode)
-            running = np.asarray(run["strehl_running"].values[:n], dtype=float)
-            defocus = np.asarray(run["defocus"].values[:n], dtype=float)
-            final = float(run["strehl_final"].values)
+            run = ds.isel(scenario=i).sel(mode=mode).transpose("realization", ...)
+            running, running_sd = _mean_sd(run["strehl_running"].values[:, :n])
+            defocus, defocus_sd = _mean_sd(run["defocus"].values[:, :n])
+            final, final_sd = _mean_sd(run["strehl_final"].values)
+            average = f"{final:.2f}" if final_sd is None else format_plus_minus(final, final_sd)
             if mode == "adjusted":
-                label = f"{tag}: adjusted, average {final:.2f}"
+                label = f"{tag}: adjusted, average {average}"
             else:
-                held = float(ds["initial_defocus"].values[i])
-                label = f"{tag}: held at {held:.1f} m, average {final:.2f}"
+                held = np.unique(np.round(ds["initial_defocus"].isel(scenario=i).values, 6))
+                at = f"{held[0]:.1f}" if held.size == 1 else f"{held.min():.1f}-{held.max():.1f}"
+                label = f"{tag}: held at {at} m, average {average}"
             (h,) = ax_s.plot(it, running, style, color=colour, lw=1.8, label=label)
             ax_l.plot(it, defocus, style, color=colour, lw=1.4 if mode == "adjusted" else 1.8)
+            for ax, mean, sd in ((ax_s, running, running_sd), (ax_l, defocus, defocus_sd)):
+                if sd is not None:
+                    ax.fill_between(it, mean - sd, mean + sd, color=colour, alpha=0.15, lw=0)
             handles.append(h)
         if seeing_handle is None:
             seeing_it = np.asarray(ds["seeing"].values[i][:n], dtype=float)
@@ -239,7 +266,9 @@ def plot_scenario_figure(ds: xr.Dataset, figure: int) -> Figure:
     xlabel = f"iteration ({rate:g} Hz)"
     ax_s.set(xlabel=xlabel, ylabel=f"{strehl_label}, average since the start", ylim=(0.0, 1.0))
     ax_s.set_title("Average Strehl ratio (circles: seeing / 2 [arcsec])", fontsize=11)
-    top = np.nanmax(np.r_[ds["defocus"].values[idx].ravel(), ds["seeing"].values[idx].ravel()])
+    top = np.nanmax(
+        np.r_[ds["defocus"].isel(scenario=idx).values.ravel(), ds["seeing"].values[idx].ravel()]
+    )
     ax_l.set(
         xlabel=xlabel,
         ylabel="defocus distance l [m]",
@@ -254,9 +283,11 @@ def plot_scenario_figure(ds: xr.Dataset, figure: int) -> Figure:
     k3 = ds.attrs.get("k3")
     parts = []
     if k3 is not None:
-        parts.append(
-            f"k3 = {format_plus_minus(float(k3), float(ds.attrs.get('k3_uncertainty', 0)))}"
-        )
+        text = f"k3 = {format_plus_minus(float(k3), float(ds.attrs.get('k3_uncertainty', 0)))}"
+        spread = float(ds.attrs.get("k3_spread", float("nan")))
+        if np.isfinite(spread):
+            text += f" (sd {spread:.2g} over realisations)"
+        parts.append(text)
     gains = sorted({float(ds["gain"].values[i]) for i in idx})
     parts.append("gain " + ", ".join(f"{g:g}" for g in gains))
     mags = (
@@ -273,8 +304,11 @@ def plot_scenario_figure(ds: xr.Dataset, figure: int) -> Figure:
         parts.append(
             "initial defocus from a long exposure at " + ", ".join(f'{s:g}"' for s in init)
         )
+    if n_real > 1:
+        parts.append(f"mean ± sd of {n_real} realisations")
     title = f"Paper Fig. {figure}: {_PAPER_TITLES.get(int(figure), 'scenario')}"
-    fig.suptitle(title + "\n" + "; ".join(parts), fontsize=11)
+    lines = [title, "; ".join(parts[:3])] + (["; ".join(parts[3:])] if parts[3:] else [])
+    fig.suptitle("\n".join(lines), fontsize=11)
     ncol = 2 if len(idx) == 1 else len(idx)
     fig.legend(handles=handles, loc="outside lower center", ncol=ncol, fontsize=9, frameon=False)
     return fig
