@@ -32,7 +32,7 @@ except ConfigError as err:
 
 # Each rule takes the hash of the configuration sections its stage depends on as a
 # parameter, so Snakemake reruns exactly the stages whose inputs changed.
-HASH = {stage: stage_hash(config, stage) for stage in ("system", "calibration", "bank", "sweep", "longexposure", "fits", "k3", "adaptive")}
+HASH = {stage: stage_hash(config, stage) for stage in ("system", "calibration", "bank", "sweep", "longexposure", "fits", "k3", "adaptive", "magnitude_scan")}
 DEFOCUS_LABELS = [defocus_label(value) for value in defocus_values(config)]
 FRESNEL_GRIDS = sorted(set(fresnel_grids(config).values()))
 
@@ -58,4 +58,5 @@ rule all:
         "results/k3.zarr",
         "results/adaptive.zarr",
         ADAPTIVE_FIGURES,
+        MAGNITUDE_SCAN_TARGETS,
     default_target: True

@@ -135,7 +135,7 @@ adaptive:                      # Sec. 4: the defocus adjusted during the loop (k
       magnitudes: [5.0, 9.0, 11.0]  # Fig. 6: black, magenta, blue
       figure: 6
     faint_aperture:            # Fig. 6 again with YAO's photon budget: the zero point per telescope
-      sequence: random         #   aperture (2.5e4 photons/frame at mag 5 and 1 kHz) instead of per m^2
+      sequence: random         #   aperture (2.5e7 photons/frame at mag 5 and 1 kHz) instead of per m^2
       low_arcsec: 0.1          #   (Table 1), which leaves photon noise negligible even at mag 11;
       high_arcsec: 1.8         #   our addition, to show what each convention gives
       steps: 14
@@ -153,3 +153,12 @@ adaptive:                      # Sec. 4: the defocus adjusted during the loop (k
     #   initial_seeing_arcsec: null
     #   magnitudes: [5.0]
     #   figure: null
+
+magnitude_scan:                # Fig. 6 over more magnitudes (curvao.magnitude_scan): the average Strehl
+                               #   gained by adjusting the defocus against holding it, as a function of the
+                               #   photons per sub-aperture, results/magnitude_scan.zarr; null: no scan
+  scenario: faint              # the Fig. 6 scenario: random seeing 0.1-1.8", initial defocus set at 1.6"
+  magnitudes: [5.0, 9.0, 11.0, 13.0, 15.0, 16.0, 17.0, 18.0]  # our choice: the paper's 5 / 9 / 11 and on
+                               #   to 10 star photons per sub-aperture and frame (per aperture, mag 18)
+  zero_points: [m2, aperture]  # both readings of source.zero_point (Table 1 per m^2, YAO per aperture)
+                               #   16 run pairs x realizations.adaptive: 128 runs of 14000 iterations

@@ -36,3 +36,8 @@ realizations:
   longexposure: 4
   k3: 2
   adaptive: 2
+
+# Magnitude scan on 3 magnitudes (the default has 8): 6 run pairs x 2 realisations of
+# 3000 iterations, 3/4 of the Sec. 4 scenario runs' iterations.
+magnitude_scan:
+  magnitudes: [5.0, 11.0, 17.0]

@@ -48,3 +48,8 @@ realizations:
   longexposure: 2
   k3: 2
   adaptive: 2
+
+magnitude_scan:
+  scenario: faint
+  magnitudes: [5.0, 15.0]
+  zero_points: [m2, aperture]

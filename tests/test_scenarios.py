@@ -483,12 +483,12 @@ def test_snakemake_plans_the_sec4_targets(tmp_path):
     cmd = [
         sys.executable, "-m", "snakemake", "-n", "--snakefile", str(REPO / "Snakefile"),
         "--directory", str(tmp_path), "results/figures/fig6.png", "results/figures/fig3.png",
-        "--configfile", str(TEST_CONFIG),
+        "results/figures/magnitude_scan.png", "--configfile", str(TEST_CONFIG),
     ]  # fmt: skip
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120, check=False)
     out = proc.stdout + proc.stderr
     assert proc.returncode == 0, out
-    for rule in ("k3", "adaptive", "fig3", "fig6", "fits", "sweep"):
+    for rule in ("k3", "adaptive", "fig3", "fig6", "fits", "sweep", "magnitude_scan"):
         assert f"rule {rule}:" in out or f"\n{rule} " in out, (rule, out)
     bad = tmp_path / "bad.yaml"
     bad.write_text("adaptive:\n  controller: {window: 40}\n")

@@ -162,6 +162,20 @@ def test_section_4_stores_and_figures(run_dir, cfg):
             assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", png
 
 
+def test_magnitude_scan_store_and_figure(run_dir, cfg):
+    ds = xr.open_zarr(run_dir / "results" / "magnitude_scan.zarr", consolidated=True)
+    scan = cfg["magnitude_scan"]
+    assert list(ds["zero_point"].values) == scan["zero_points"]
+    assert list(ds["magnitude"].values) == scan["magnitudes"]
+    assert ds["strehl_gained"].dims == ("realization", "zero_point", "magnitude")
+    assert ds["photons_per_subaperture"].dims == ("zero_point", "magnitude")
+    assert np.isfinite(ds["strehl_gained_spread"].values).all()
+    _check_conventions(ds, cfg)
+    png = run_dir / "results" / "figures" / "magnitude_scan.png"
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert (run_dir / "logs" / "magnitude_scan.log").is_file()
+
+
 def test_bank_entries_and_logs(run_dir, cfg):
     for value in defocus_values(cfg):
         label = defocus_label(value)

@@ -498,6 +498,7 @@ _SYSTEM = ("seed", "telescope", "wfs", "dm", "atmosphere")
 _BANK = (*_SYSTEM, "calibration", "bank")
 _SWEEP = (*_BANK, "source", "loop", "sweep")
 _SWEEP_REALIZATIONS = ("realizations.count", "realizations.sweep_window")
+_SEC4 = (*_SWEEP, "imaging", "adaptive", *_SWEEP_REALIZATIONS)
 STAGE_SECTIONS: dict[str, tuple[str, ...]] = {
     "system": _SYSTEM,
     "calibration": (*_SYSTEM, "calibration"),
@@ -508,6 +509,7 @@ STAGE_SECTIONS: dict[str, tuple[str, ...]] = {
     "fits": (*_SWEEP, "imaging", *_SWEEP_REALIZATIONS, "realizations.longexposure"),
     "k3": (*_SWEEP, "imaging", "adaptive", *_SWEEP_REALIZATIONS, "realizations.k3"),
     "adaptive": (*_SWEEP, "imaging", "adaptive", *_SWEEP_REALIZATIONS, "realizations.adaptive"),
+    "magnitude_scan": (*_SEC4, "realizations.adaptive", "magnitude_scan"),
 }
 
 

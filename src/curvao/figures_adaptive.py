@@ -7,6 +7,12 @@ the Agg canvas without :mod:`matplotlib.pyplot` and is pure (dataset in, figure 
 * :func:`plot_fig3`: the seeing sequences the scenarios used, and the recorded seeing
   file(s) next to them when a scenario replays one (the paper's Fig. 3 shows DIMM and
   MASS recordings; no recording ships with curvao).
+* :func:`plot_magnitude_scan`: not in the paper; from ``results/magnitude_scan.zarr``
+  (:mod:`curvao.magnitude_scan`): left, the average Strehl gained by adjusting the
+  defocus (adjusted - held) against the star photons per sub-aperture per frame (log
+  axis), one curve per zero-point reading, each point labelled with its magnitude;
+  right, the average Strehl of both modes. Error bars: +- one standard deviation over
+  the realisations.
 * :func:`plot_scenario_figure`: Figs. 4-6 for the scenario(s) whose ``figure``
   coordinate is 4, 5 or 6. Left: running-average Strehl at the imaging wavelength with
   the defocus adjusted (solid) and held at its initial value (dotted), seeing / 2 as
@@ -36,6 +42,7 @@ __all__ = [
     "MAGNITUDE_COLOURS",
     "description",
     "plot_fig3",
+    "plot_magnitude_scan",
     "plot_scenario_figure",
 ]
 
@@ -50,6 +57,21 @@ ADAPTIVE_VARIABLES = (
     "gain",
     "iterations",
 )
+
+#: Variables of ``magnitude_scan.zarr`` the scan figure needs.
+SCAN_FIGURE_VARIABLES = (
+    "strehl_gained_mean",
+    "strehl_gained_spread",
+    "strehl_final_mean",
+    "strehl_final_spread",
+    "photons_per_subaperture",
+)
+#: Colour and marker per zero-point reading in the scan figure.
+ZERO_POINT_STYLE: dict[str, tuple[str, str]] = {
+    "m2": ("tab:blue", "o"),
+    "aperture": ("tab:red", "s"),
+}
+_ZERO_POINT_LABEL = {"m2": "zero point per m² (Table 1)", "aperture": "per aperture (YAO)"}
 
 #: Line colour per star magnitude (paper Fig. 6); other magnitudes take the tab10 cycle.
 MAGNITUDE_COLOURS: dict[float, str] = {5.0: "black", 9.0: "magenta", 11.0: "blue"}
@@ -311,4 +333,82 @@ def plot_scenario_figure(ds: xr.Dataset, figure: int) -> Figure:
     fig.suptitle("\n".join(lines), fontsize=11)
     ncol = 2 if len(idx) == 1 else len(idx)
     fig.legend(handles=handles, loc="outside lower center", ncol=ncol, fontsize=9, frameon=False)
+    return fig
+
+
+def plot_magnitude_scan(ds: xr.Dataset) -> Figure:
+    """The magnitude scan: Strehl gained by adjusting the defocus against the photon budget.
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        ``results/magnitude_scan.zarr`` (see :data:`SCAN_FIGURE_VARIABLES`).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        Left: ``strehl_gained_mean`` against ``photons_per_subaperture`` (log x), error
+        bars ``strehl_gained_spread``, one curve per zero point, magnitudes labelled.
+        Right: ``strehl_final_mean`` adjusted (solid) and held (dotted), error bars
+        ``strehl_final_spread``.
+    """
+    _require(ds, SCAN_FIGURE_VARIABLES, "magnitude-scan store")
+    n_real = ds.sizes.get("realization", 1)
+    fig = Figure(figsize=(11.0, 4.8), layout="constrained")
+    FigureCanvasAgg(fig)
+    ax_g, ax_s = fig.subplots(1, 2)
+    ax_g.axhline(0.0, color="tab:gray", lw=0.8)
+    mags = np.asarray(ds["magnitude"].values, dtype=float)
+
+    def bars(spread: np.ndarray) -> np.ndarray | None:
+        return spread if np.isfinite(spread).any() else None
+
+    for k, zp in enumerate(str(z) for z in ds["zero_point"].values):
+        colour, marker = ZERO_POINT_STYLE.get(zp, (_CYCLE[k % len(_CYCLE)], "D"))
+        one = ds.sel(zero_point=zp)
+        x = np.asarray(one["photons_per_subaperture"].values, dtype=float)
+        order = np.argsort(x)
+        x = x[order]
+        gained = np.asarray(one["strehl_gained_mean"].values, dtype=float)[order]
+        spread = np.asarray(one["strehl_gained_spread"].values, dtype=float)[order]
+        label = f"{_ZERO_POINT_LABEL.get(zp, zp)}"
+        ax_g.errorbar(
+            x, gained, yerr=bars(spread), color=colour, marker=marker, capsize=3, lw=1.4,
+            label=label,
+        )  # fmt: skip
+        for xi, yi, m in zip(x, gained, mags[order], strict=True):
+            ax_g.annotate(
+                f"{m:g} mag", (xi, yi), xytext=(4, 5), textcoords="offset points", fontsize=8,
+                color=colour,
+            )  # fmt: skip
+        for mode, style in (("adjusted", "-"), ("held", ":")):
+            final = one.sel(mode=mode)
+            ax_s.errorbar(
+                x,
+                np.asarray(final["strehl_final_mean"].values, dtype=float)[order],
+                yerr=bars(np.asarray(final["strehl_final_spread"].values, dtype=float)[order]),
+                color=colour, marker=marker, linestyle=style, capsize=3, lw=1.4,
+                label=f"{zp}: {mode}",
+            )  # fmt: skip
+    rate = ds.attrs.get("rate_hz")
+    xlabel = "star photons per sub-aperture per frame"
+    if rate is not None:
+        xlabel += f" ({float(rate):g} Hz, both images)"
+    ax_g.set(xscale="log", xlabel=xlabel, ylabel="average Strehl, adjusted − held")
+    ax_g.set_title("Strehl gained by adjusting the defocus (labels: magnitude)", fontsize=11)
+    ax_s.set(xscale="log", xlabel=xlabel, ylabel="average Strehl over the run", ylim=(0, None))
+    ax_s.set_title("Average Strehl, adjusted (solid) and held (dotted)", fontsize=11)
+    for ax in (ax_g, ax_s):
+        ax.grid(True, alpha=0.3, which="both")
+        ax.legend(fontsize=9)
+    wavelength = ds.attrs.get("science_wavelength_m")
+    at = f" at {float(wavelength) * 1e6:.2f} µm" if wavelength is not None else ""
+    bars_text = f"error bars ± sd over {n_real} realisations" if n_real > 1 else "1 realisation"
+    k3 = ds.attrs.get("k3")
+    k3_text = "" if k3 is None else f"; k3 = {float(k3):.3g}"
+    fig.suptitle(
+        f"Magnitude scan of scenario {ds.attrs.get('scenario', '?')!r}: Strehl{at}\n"
+        f"{bars_text}{k3_text}",
+        fontsize=11,
+    )
     return fig

@@ -4,17 +4,33 @@
 #   adaptive: every scenario of adaptive.scenarios with the defocus adjusted and held,
 #             results/adaptive.zarr
 #   fig3-fig6 the paper's Figures 3-6, drawn from adaptive.zarr only (which records k3)
+#   magnitude_scan: one scenario adjusted and held over star magnitudes and zero-point
+#             readings (section magnitude_scan), results/magnitude_scan.zarr, and its figure
+#             results/figures/magnitude_scan.png
 # ADAPTIVE_FIGURES lists the figures the configured scenarios provide (Fig. 3 always; Fig. N
-# when a scenario has `figure: N`), for rule all.
+# when a scenario has `figure: N`), MAGNITUDE_SCAN_TARGETS the scan's store and figure (none
+# when magnitude_scan is null), for rule all.
 
+from curvao.magnitude_scan import check_magnitude_scan
 from curvao.scenarios import check_adaptive_config
 
 # Cross-checks of the adaptive section (scenario names and kinds, windows, screen length)
-# before any job runs, like the schema checks of the Snakefile.
+# and of the magnitude scan before any job runs, like the schema checks of the Snakefile.
 try:
     check_adaptive_config(config)
+    check_magnitude_scan(config)
 except ConfigError as err:
     raise WorkflowError(f"invalid curvao configuration: {err}") from None
+
+MAGNITUDE_SCAN_TARGETS = (
+    [
+        "results/magnitude_scan.zarr",
+        "results/figures/magnitude_scan.png",
+        "results/figures/magnitude_scan.pdf",
+    ]
+    if config.get("magnitude_scan")
+    else []
+)
 
 
 ADAPTIVE_FIGURES = ["results/figures/fig3.png"] + [
@@ -66,6 +82,41 @@ rule adaptive:
     threads: workflow.cores
     script:
         "../scripts/run_adaptive.py"
+
+
+rule magnitude_scan:
+    input:
+        system="results/system.zarr",
+        bank="results/bank.zarr",
+        fits="results/fits.zarr",
+        k3="results/k3.zarr",
+        seeing_files=adaptive_seeing_files,
+    output:
+        directory("results/magnitude_scan.zarr"),
+    params:
+        config_hash=HASH["magnitude_scan"],
+    log:
+        "logs/magnitude_scan.log",
+    threads: workflow.cores
+    script:
+        "../scripts/run_adaptive.py"
+
+
+rule magnitude_scan_figure:
+    input:
+        scan="results/magnitude_scan.zarr",
+    output:
+        png=report(
+            "results/figures/magnitude_scan.png",
+            caption="../report/magnitude_scan.rst",
+            category="Section 4",
+        ),
+        pdf="results/figures/magnitude_scan.pdf",
+    log:
+        "logs/figures/magnitude_scan.log",
+    threads: 1
+    script:
+        "../scripts/plot_magnitude_scan.py"
 
 
 rule fig3:

@@ -1,4 +1,5 @@
-"""Snakemake script of rule ``adaptive``: the Sec. 4 scenarios, adjusted and held."""
+"""Snakemake script of rules ``adaptive`` (the Sec. 4 scenarios, adjusted and held) and
+``magnitude_scan`` (one scenario over star magnitudes and zero-point readings)."""
 
 if __name__ == "__main__":
     smk = snakemake  # noqa: F821 (injected by Snakemake)
@@ -11,12 +12,15 @@ if __name__ == "__main__":
     import time
 
     from curvao import store
+    from curvao.magnitude_scan import run_magnitude_scan_stage
     from curvao.scenarios import run_adaptive_stage
 
     log = logging.getLogger("curvao.scenarios")
 
     start = time.perf_counter()
-    ds = run_adaptive_stage(
+    scan = smk.rule == "magnitude_scan"
+    stage = run_magnitude_scan_stage if scan else run_adaptive_stage
+    ds = stage(
         smk.input.system,
         smk.input.bank,
         smk.input.fits,
@@ -24,14 +28,18 @@ if __name__ == "__main__":
         smk.config,
         n_workers=smk.threads,
     )
-    ds.attrs.update(store.provenance(smk.config, "adaptive"))
+    ds.attrs.update(store.provenance(smk.config, "magnitude_scan" if scan else "adaptive"))
     store.write_store(ds, smk.output[0])
-    final = ds["strehl_final_mean"].to_pandas()
-    spread = ds["strehl_final_spread"].to_pandas()
+    name, what = (
+        ("strehl_gained", "average Strehl gained by adjusting (adjusted - held)")
+        if scan
+        else ("strehl_final", "average Strehl over each run")
+    )
     log.info(
-        "average Strehl over each run, mean over %d realisations:\n%s\nstandard deviation:\n%s",
+        "%s, mean over %d realisations:\n%s\nstandard deviation:\n%s",
+        what,
         ds.sizes["realization"],
-        final.to_string(),
-        spread.to_string(),
+        ds[f"{name}_mean"].to_pandas().to_string(),
+        ds[f"{name}_spread"].to_pandas().to_string(),
     )
     log.info("wrote %s in %.1f s", smk.output[0], time.perf_counter() - start)
