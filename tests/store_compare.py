@@ -24,7 +24,9 @@ import zarr
 #: Root attributes allowed to differ: the creation time, and the hash of the whole
 #: configuration (which covers sweep.split and sweep.scheduler_address; the stage hash,
 #: which does not, must agree).
-VOLATILE = frozenset({"created_utc", "config_hash"})
+# the checksums attribute also covers the creation time and configuration hash; the values
+# and attributes it covers are compared one by one here
+VOLATILE = frozenset({"created_utc", "config_hash", "curvao_checksums"})
 
 
 def find_stores(results: Path, skip: tuple[str, ...] = ("work",)) -> list[str]:
