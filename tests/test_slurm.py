@@ -162,14 +162,19 @@ def _slurm_problem() -> str | None:
     if shutil.which("sbatch") is None:
         return "no sbatch on PATH (sudo tools/slurm-local.sh start sets up a one-node SLURM)"
     try:
-        proc = subprocess.run(
+        # scontrol ping answers at once; sinfo retries a controller that is down for 9 s
+        ping = subprocess.run(
+            ["scontrol", "ping"], capture_output=True, text=True, timeout=30, check=False
+        )
+        proc = ping if ping.returncode else subprocess.run(
             ["sinfo", "-h", "-o", "%a %T %c"], capture_output=True, text=True, timeout=30,
             check=False,
         )  # fmt: skip
     except (OSError, subprocess.TimeoutExpired) as err:
-        return f"sinfo does not answer ({err})"
+        return f"the SLURM controller does not answer ({err})"
     if proc.returncode != 0:
-        return f"the SLURM controller does not answer: {proc.stderr.strip()}"
+        first = (proc.stdout + proc.stderr).strip().splitlines()[:1]
+        return f"the SLURM controller does not answer: {' '.join(first)} (tools/slurm-local.sh)"
     ready = [
         line.split()
         for line in proc.stdout.splitlines()
@@ -193,7 +198,7 @@ def slurm() -> None:
 
 
 @pytest.fixture(scope="module")
-def local_run(tmp_path_factory) -> Path:
+def local_run(slurm, tmp_path_factory) -> Path:
     """Work directory of a local ``snakemake -j2`` run of config/test.yaml (every target)."""
     workdir = tmp_path_factory.mktemp("local")
     _run(workdir, "--configfile", str(TEST_CONFIG), slurm=False, timeout=PIPELINE_S)
@@ -201,7 +206,7 @@ def local_run(tmp_path_factory) -> Path:
 
 
 @pytest.fixture(scope="module")
-def slurm_run(slurm, local_run, tmp_path_factory) -> tuple[Path, str]:
+def slurm_run(local_run, tmp_path_factory) -> tuple[Path, str]:
     """Work directory and output of the same run with every job on SLURM."""
     workdir = tmp_path_factory.mktemp("slurm")
     out = _run(workdir, "--configfile", str(TEST_CONFIG), timeout=PIPELINE_S)
