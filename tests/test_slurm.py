@@ -77,15 +77,8 @@ def _env() -> dict[str, str]:
 def _command(*args: str, slurm: bool = True) -> list[str]:
     # targets before --configfile, which takes every following argument
     profile = PROFILES if slurm else ("-j2",)
-    return [
-        sys.executable,
-        "-m",
-        "snakemake",
-        "--snakefile",
-        str(REPO / "Snakefile"),
-        *profile,
-        *args,
-    ]
+    snakefile = str(REPO / "Snakefile")
+    return [sys.executable, "-m", "snakemake", "--snakefile", snakefile, *profile, *args]
 
 
 def _run(workdir: Path, *args: str, slurm: bool = True, timeout: float = SWEEP_S) -> str:
@@ -296,7 +289,6 @@ class SweepRun:
 
     def __init__(self, workdir: Path, fault_yaml: Path, *extra: str):
         self.workdir = workdir
-        self.work = workdir / "results" / "work" / "sweep.zarr"
         self.log = workdir / f"snakemake_{len(list(workdir.glob('snakemake_*.log')))}.log"
         # options with several values (--set-resources) must not take the target
         args = ("results/sweep.zarr", *extra, "--configfile", str(TEST_CONFIG), str(fault_yaml))
