@@ -13,7 +13,7 @@ import yaml
 
 from curvao import publish
 from curvao.replay import replay_sweep, verify
-from curvao.store import open_store, write_store
+from curvao.store import write_store
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -91,7 +91,7 @@ def test_replay_reproduces_published_loops_and_catches_an_altered_value(kept_run
     shutil.copy2(dest / "config.yaml", run_dir / "config.yaml")
     shutil.copy2(dest / "fftw-wisdom.json", run_dir / "fftw-wisdom.json")
     sweep = merge_parts(parts, run_dir / "sweep.zarr", cfg).load()
-    loops, _ = replay_sweep(run_dir, tasks=2, gains_per_task=4, seed=3, sweep=sweep)
+    loops, _ = replay_sweep(run_dir, tasks=2, gains_per_task=4, seed=3)
     assert len(loops) == 2 * min(4, sweep.sizes["gain"])
     # the same code on the same machine: every loop bit for bit
     assert "bit for bit" in verify(loops, exact=True)
@@ -105,7 +105,7 @@ def test_replay_reproduces_published_loops_and_catches_an_altered_value(kept_run
     altered["strehl"].values[a, i, j, k] *= 1 + 1e-4
     write_store(altered, tmp_path / "altered.zarr")
     again, _ = replay_sweep(
-        run_dir, tasks=2, gains_per_task=4, seed=3, sweep=open_store(tmp_path / "altered.zarr")
+        run_dir, tasks=2, gains_per_task=4, seed=3, sweep=tmp_path / "altered.zarr"
     )
     with pytest.raises(AssertionError, match=r"1 of \d+ replayed loops differ"):
         verify(again, exact=True)
@@ -115,7 +115,7 @@ def test_replay_reproduces_published_loops_and_catches_an_altered_value(kept_run
     altered["strehl"].values[a, i, j, k] *= 1 + 1e-2
     write_store(altered, tmp_path / "altered2.zarr")
     third, _ = replay_sweep(
-        run_dir, tasks=2, gains_per_task=4, seed=3, sweep=open_store(tmp_path / "altered2.zarr")
+        run_dir, tasks=2, gains_per_task=4, seed=3, sweep=tmp_path / "altered2.zarr"
     )
     with pytest.raises(AssertionError, match="relative"):
         verify(third, exact=False)

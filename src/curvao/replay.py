@@ -26,7 +26,7 @@ import xarray as xr
 from .config import load_config, sweep_axes, validate_config
 from .origin import source_identity
 
-__all__ = ["CROSS_MACHINE_RTOL", "Replayed", "replay_sweep", "verify"]
+__all__ = ["CROSS_MACHINE_RTOL", "Replayed", "replay_in_process", "replay_sweep", "verify"]
 
 #: Relative tolerance of a replay that cannot be bit for bit (other CPU, other FFT plans):
 #: ten times the largest difference (4.8e-5) measured between the two FFT back ends on 16
@@ -80,7 +80,53 @@ def replay_sweep(
     tasks: int = 2,
     gains_per_task: int = 4,
     seed: int | None = None,
-    sweep: xr.Dataset | None = None,
+    sweep: str | Path | None = None,
+) -> tuple[list[Replayed], bool]:
+    """:func:`replay_in_process` in a fresh Python process set up as the run's jobs were:
+    one BLAS thread, the FFT back end and FFTW planner the published store names, and the
+    run's FFTW plans. A process that has planned other transforms before (a test session)
+    could otherwise round differently. Parameters and returns as
+    :func:`replay_in_process`."""
+    import json
+    import subprocess
+    import sys
+
+    from .store import open_store
+
+    run_dir = Path(run_dir)
+    sweep = Path(sweep) if sweep is not None else run_dir / "sweep.zarr"
+    backend = str(open_store(sweep).attrs.get("fft_backend", ""))
+    env = {
+        **os.environ,
+        "OMP_NUM_THREADS": "1",
+        "OPENBLAS_NUM_THREADS": "1",
+        "MKL_NUM_THREADS": "1",
+    }
+    if backend.startswith("scipy"):
+        env["CURVAO_FFT"] = "scipy"
+    elif backend.startswith("pyfftw"):
+        env["CURVAO_FFT"] = "fftw"
+        env["CURVAO_FFTW_PLANNER"] = backend.split(",")[1].strip()
+    wisdom = run_dir / "fftw-wisdom.json"
+    if wisdom.exists():
+        env["CURVAO_FFTW_WISDOM"] = str(wisdom)
+    cmd = [
+        sys.executable, "-m", "curvao.replay", str(run_dir), "--tasks", str(tasks),
+        "--gains", str(gains_per_task), "--sweep", str(sweep),
+    ] + ([] if seed is None else ["--seed", str(seed)])  # fmt: skip
+    proc = subprocess.run(cmd, capture_output=True, text=True, env=env, check=False)
+    if proc.returncode:
+        raise RuntimeError(f"replay of {run_dir} failed:\n{proc.stderr[-4000:]}")
+    doc = json.loads(proc.stdout.strip().splitlines()[-1])
+    return [Replayed(**lp) for lp in doc["loops"]], bool(doc["exact"])
+
+
+def replay_in_process(
+    run_dir: str | Path,
+    tasks: int = 2,
+    gains_per_task: int = 4,
+    seed: int | None = None,
+    sweep: str | Path | None = None,
 ) -> tuple[list[Replayed], bool]:
     """Rerun loops of a published sweep and return them with the published values.
 
@@ -96,8 +142,8 @@ def replay_sweep(
         Loops per task (>= 4: see the module notes), at random among its gains.
     seed : int, optional
         Seed of the random choice (None: a new choice every call).
-    sweep : xarray.Dataset, optional
-        The published values to compare with (default ``run_dir/sweep.zarr``).
+    sweep : path, optional
+        The published store to compare with (default ``run_dir/sweep.zarr``).
 
     Returns
     -------
@@ -117,9 +163,7 @@ def replay_sweep(
     if wisdom.exists() and "CURVAO_FFTW_WISDOM" not in os.environ:
         os.environ["CURVAO_FFTW_WISDOM"] = str(wisdom)
     cfg = validate_config(load_config(REPO_CONFIG, run_dir / "config.yaml"))
-    if sweep is None:
-        sweep = open_store(run_dir / "sweep.zarr")
-    sweep = sweep.load()
+    sweep = open_store(run_dir / "sweep.zarr" if sweep is None else sweep).load()
     if gains_per_task < 4:
         raise ValueError(f"gains_per_task must be >= 4 (lockstep GEMM rows): {gains_per_task}")
     rng = np.random.default_rng(seed)
@@ -191,3 +235,25 @@ def verify(loops: list[Replayed], exact: bool, rtol: float = CROSS_MACHINE_RTOL)
     return f"{len(loops)} loops replayed, " + (
         "all bit for bit" if exact else f"largest relative difference {worst:.2g}"
     )
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m curvao.replay RUN_DIR``: replay in this process, print the loops as JSON."""
+    import argparse
+    import dataclasses
+    import json
+
+    parser = argparse.ArgumentParser(prog="python -m curvao.replay")
+    parser.add_argument("run_dir", type=Path)
+    parser.add_argument("--tasks", type=int, default=2)
+    parser.add_argument("--gains", type=int, default=4)
+    parser.add_argument("--seed", type=int, default=None)
+    parser.add_argument("--sweep", type=Path, default=None)
+    args = parser.parse_args(argv)
+    loops, exact = replay_in_process(args.run_dir, args.tasks, args.gains, args.seed, args.sweep)
+    print(json.dumps({"loops": [dataclasses.asdict(lp) for lp in loops], "exact": exact}))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
