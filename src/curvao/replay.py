@@ -84,7 +84,7 @@ def replay_sweep(
 ) -> tuple[list[Replayed], bool]:
     """:func:`replay_in_process` in a fresh Python process set up as the run's jobs were:
     one BLAS thread, the FFT back end and FFTW planner the published store names, and the
-    run's FFTW plans. A process that has planned other transforms before (a test session)
+    run's FFTW plans. A process that already holds plans of its own for the same grids
     could otherwise round differently. Parameters and returns as
     :func:`replay_in_process`."""
     import json
