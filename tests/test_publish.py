@@ -43,39 +43,59 @@ def test_one_physics_refuses_mixed_or_uncommitted_trees(tmp_path):
 
 @pytest.fixture(scope="module")
 def kept_run(tmp_path_factory):
-    """The test configuration's sweep run into a run directory, part by part."""
+    """The test configuration's reproduction run into a run directory, part by part and
+    stage by stage."""
     root = tmp_path_factory.mktemp("kept")
     cfg = yaml.safe_load((REPO / "config" / "test.yaml").read_text())
     cfg["sweep"]["split"] = "seeing"
     dest = root / "dest"
     dest.mkdir()
     (dest / "config.yaml").write_text(yaml.safe_dump(cfg))
-    publish.run(dest, root / "work1", until="sweep", allow_modified=True)
+    publish.run(dest, root / "work1", allow_modified=True)
     return root, dest
 
 
 @pytest.mark.slow
-def test_parts_are_archived_and_a_fresh_workdir_resumes_from_them(kept_run):
+def test_stores_are_archived_and_a_fresh_workdir_resumes_from_them(kept_run):
     root, dest = kept_run
     from curvao.config import load_config
 
     cfg = load_config(REPO / "config" / "config.yaml", dest / "config.yaml")
     targets = publish.part_targets(cfg)
+    finals = publish.final_targets(cfg)
     ledger = json.loads((dest / "ledger.json").read_text())
     assert sorted(ledger) == sorted(
-        str(Path("parts") / Path(t).relative_to("results")) for t in targets
+        [str(Path("parts") / Path(t).relative_to("results")) for t in targets]
+        + [str(Path(t).relative_to("results")) for t in finals]
     )
     for entry in ledger.values():
         assert entry["wall_s"] > 0 and entry["cpu_model"] and entry["git_commit"]
     assert (dest / "fftw-wisdom.json").is_file()
-    # a fresh working directory (as on another machine): the parts come from the archive
-    publish.run(dest, root / "work2", until="sweep", allow_modified=True)
-    for target in targets:
+    manifest = json.loads((dest / "manifest.json").read_text())
+    assert manifest["stores"] == sorted(Path(t).name for t in finals)
+    # a fresh working directory (as on another machine): every kept store comes from the
+    # archive, and no job but the rebuilt inputs' and the figures' runs
+    publish.run(dest, root / "work2", allow_modified=True)
+    for target in [*targets, *finals]:
         assert (root / "work2" / target).is_dir()
-        # no part job ran: no benchmark or log of it in the new working directory
         rel = Path(target).relative_to("results").with_suffix(".tsv")
-        assert not (root / "work2" / "logs" / "benchmarks" / rel).exists()
+        assert not (root / "work2" / "logs" / "benchmarks" / rel).exists(), target
     assert json.loads((dest / "ledger.json").read_text()) == ledger
+
+
+def test_restore_makes_each_store_newer_than_the_ones_before(tmp_path):
+    dest, work = tmp_path / "dest", tmp_path / "work"
+    keys = ["parts/sweep/realization_0/seeing_0.zarr", "sweep.zarr", "fits.zarr", "k3.zarr"]
+    for key in keys:
+        (dest / key).mkdir(parents=True)
+        (dest / key / "zarr.json").write_text("{}")
+    _ledger(dest, {key: {} for key in reversed(keys)})
+    restored = publish.restore(dest, work)
+    # parts first, then the final stores in the order they are made
+    assert restored == ["results/" + k.removeprefix("parts/") for k in keys]
+    stamps = [(work / r / "zarr.json").stat().st_mtime for r in restored]
+    assert stamps == sorted(stamps) and len(set(stamps)) == len(stamps)
+    assert publish.restore(dest, work) == []
 
 
 @pytest.mark.slow

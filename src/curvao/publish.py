@@ -6,9 +6,10 @@ run split by (realisation, seeing) (``sweep.split: seeing``); every finished par
 copied into the run directory (:func:`archive`) with a ledger entry (which commit and
 package tree made it, on which CPU, in how many seconds), and can be committed at once. A
 later invocation, on a fresh clone, first rebuilds the cheap inputs (system, FFT plans,
-bank), restores the archived parts into ``results/`` (:func:`restore`) and goes on with
-the others. When every part is there, the remaining stages run and their stores are
-copied into the run directory with a manifest (:func:`write_manifest`).
+bank), restores the archived stores into ``results/`` (:func:`restore`) and goes on with
+the others. When every part is there, the remaining stages run one at a time, each store
+copied into the run directory (and committed) as soon as it is made; last come the
+figures and a manifest (:func:`write_manifest`).
 
 One physics: every archived part must come from one ``package_tree`` (the git tree hash
 of ``src/curvao``, :mod:`curvao.origin`), and that of the code running now;
@@ -49,6 +50,7 @@ __all__ = [
     "FINAL_STORES",
     "archive",
     "check_one_physics",
+    "final_targets",
     "part_targets",
     "restore",
     "run",
@@ -143,20 +145,25 @@ def archive(workdir: Path, dest: Path, targets: Sequence[str], kind: str = "part
 
 
 def restore(dest: Path, workdir: Path) -> list[str]:
-    """Copy the archived parts of ``dest`` into ``workdir/results`` (where missing), newer
-    than the rebuilt inputs so that Snakemake keeps them."""
+    """Copy the archived stores of ``dest`` into ``workdir/results`` (where missing): the
+    parts first, then the final stores in the order of :data:`FINAL_STORES`, each newer
+    than the rebuilt inputs and than the stores restored before it, so that Snakemake
+    keeps them."""
+    ledger = _read_ledger(dest)
+    parts = sorted(k for k in ledger if k.startswith("parts/"))
+    finals = [f"{name}.zarr" for name in FINAL_STORES if f"{name}.zarr" in ledger]
     restored = []
-    for key in sorted(_read_ledger(dest)):
-        if not key.startswith("parts/"):
-            continue
-        target = workdir / "results" / Path(key).relative_to("parts")
-        if target.exists():
+    stamp = time.time()
+    for key in [*parts, *finals]:
+        rel = Path(key).relative_to("parts") if key.startswith("parts/") else Path(key)
+        target = workdir / "results" / rel
+        if target.exists() or not (dest / key).exists():
             continue
         target.parent.mkdir(parents=True, exist_ok=True)
         _copy_store(dest / key, target)
-        now = time.time()
+        stamp = max(stamp + 1e-3, time.time())
         for path in [target, *target.rglob("*")]:
-            os.utime(path, (now, now))
+            os.utime(path, (stamp, stamp))
         restored.append(str(target.relative_to(workdir)))
     return restored
 
@@ -242,15 +249,37 @@ def _snakemake(workdir: Path, configfile: Path, targets: Sequence[str], cores: i
     subprocess.run(cmd, check=True)
 
 
-def _git_commit(dest: Path, message: str) -> None:
-    subprocess.run(["git", "-C", str(dest), "add", "--", "."], check=True)
-    staged = subprocess.run(
-        ["git", "-C", str(dest), "diff", "--cached", "--quiet", "--", "."], check=False
-    )
-    if staged.returncode:
-        subprocess.run(
-            ["git", "-C", str(dest), "commit", "-q", "-m", message, "--", "."], check=True
-        )
+def _git_commit(dest: Path, message: str, tries: int = 5, wait_s: float = 10.0) -> bool:
+    """Commit everything under ``dest`` (and nothing else). A busy index (another git
+    command running in the same checkout) is retried; if every try fails the run goes on
+    (the stores stay in ``dest`` and the next commit takes them). Returns whether ``dest``
+    is committed."""
+    for attempt in range(tries):
+        try:
+            subprocess.run(["git", "-C", str(dest), "add", "--", "."], check=True)
+            staged = subprocess.run(
+                ["git", "-C", str(dest), "diff", "--cached", "--quiet", "--", "."], check=False
+            )
+            if staged.returncode:
+                subprocess.run(
+                    ["git", "-C", str(dest), "commit", "-q", "-m", message, "--", "."],
+                    check=True,
+                )
+            return True
+        except subprocess.CalledProcessError as err:
+            print(f"curvao publish: git failed ({err}); try {attempt + 1} of {tries}", flush=True)
+            time.sleep(wait_s)
+    print(f"curvao publish: warning: {dest} not committed: {message}", flush=True)
+    return False
+
+
+def final_targets(cfg: dict) -> list[str]:
+    """The final stores (relative to the working directory), in the order they are made."""
+    return [
+        f"results/{name}.zarr"
+        for name in FINAL_STORES
+        if name != "magnitude_scan" or cfg.get("magnitude_scan")
+    ]
 
 
 def run(
@@ -289,7 +318,7 @@ def run(
     workdir.mkdir(parents=True, exist_ok=True)
     _snakemake(workdir, configfile, ["results/bank.zarr"], cores)
     restored = restore(dest, workdir)
-    print(f"curvao publish: restored {len(restored)} archived parts", flush=True)
+    print(f"curvao publish: restored {len(restored)} archived stores", flush=True)
     for target in part_targets(cfg):
         if (workdir / target).exists():
             continue
@@ -298,9 +327,13 @@ def run(
             _git_commit(dest, f"published run: {Path(target).relative_to('results')}")
     if until == "sweep":
         return
-    finals = [f"results/{name}.zarr" for name in FINAL_STORES]
+    for target in final_targets(cfg):
+        # one stage at a time, each kept (and committed) as soon as it is made
+        _snakemake(workdir, configfile, [target], cores)
+        if archive(workdir, dest, [target], kind="final") and commit:
+            _git_commit(dest, f"published run: {Path(target).relative_to('results')}")
     _snakemake(workdir, configfile, ["all"], cores)
-    archive(workdir, dest, [t for t in finals if (workdir / t).exists()], kind="final")
+    archive(workdir, dest, final_targets(cfg), kind="final")
     figures = workdir / "results" / "figures"
     if figures.exists():
         (dest / "figures").mkdir(exist_ok=True)

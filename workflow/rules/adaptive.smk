@@ -101,6 +101,8 @@ rule magnitude_scan:
         config_hash=HASH["magnitude_scan"],
     log:
         "logs/magnitude_scan.log",
+    benchmark:
+        "logs/benchmarks/magnitude_scan.tsv"
     threads: workflow.cores
     script:
         "../scripts/run_adaptive.py"
@@ -118,6 +120,8 @@ rule magnitude_scan_figure:
         pdf="results/figures/magnitude_scan.pdf",
     log:
         "logs/figures/magnitude_scan.log",
+    benchmark:
+        "logs/benchmarks/figures/magnitude_scan.tsv"
     threads: 1
     script:
         "../scripts/plot_magnitude_scan.py"
