@@ -20,7 +20,7 @@ from curvao.config import (
     stage_hash,
     validate_config,
 )
-from curvao.snakehooks import on_start, store_warnings
+from curvao.workflow.snakehooks import on_start, store_warnings
 from curvao.system import fresnel_grids
 
 
@@ -43,7 +43,7 @@ FRESNEL_GRIDS = sorted(set(fresnel_grids(config).values()))
 # Stores that differ from their checksums, or have none, are named when Snakemake starts
 # (it judges stores by their modification times only). Ctrl-C or SIGTERM to snakemake
 # stops the running jobs (Snakemake alone would wait for them to finish), and backups left
-# by interrupted jobs are cleared (curvao.snakehooks). Every store output is flagged
+# by interrupted jobs are cleared (curvao.workflow.snakehooks). Every store output is flagged
 # update(): Snakemake keeps the previous store while its job runs (the scripts replace it
 # atomically at the end) and puts its copy back if the job fails.
 if workflow.exec_mode == ExecMode.DEFAULT:

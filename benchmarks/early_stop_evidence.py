@@ -25,9 +25,9 @@ from pathlib import Path
 
 import numpy as np
 
-from curvao.bank import make_bank_entry
 from curvao.config import load_config, sweep_axes
-from curvao.simulate import run_loops
+from curvao.control.bank import make_bank_entry
+from curvao.pipeline.loop_runs import run_loops
 from curvao.system import System, make_system_dataset
 
 REPO = Path(__file__).resolve().parents[1]

@@ -10,7 +10,7 @@ For every defocus of the sweep it times one sweep task shortened to ``--iteratio
 stopped as configured) on the automatic Fresnel grid, then multiplies by the number of
 tasks and iterations the sweep runs at that defocus and divides by the number of
 workers. One iteration's transforms are timed in bursts between the loops' iterations
-(:class:`curvao.fft.FFTProbe`, as in ``curvao.bench``), so every line also gives the
+(:class:`curvao.compute.fft.FFTProbe`, as in ``curvao.bench``), so every line also gives the
 loops' overhead over their FFTs and the total gives the FFT floor of the sweep, both from
 the same minutes. A
 measured run is better: ``benchmarks/sweep_timing.yaml``.
@@ -29,10 +29,10 @@ import sys
 import time
 from pathlib import Path
 
-from curvao.bank import make_bank_entry
+from curvao.compute.fft import FFTProbe
 from curvao.config import load_config, sweep_axes
-from curvao.fft import FFTProbe
-from curvao.simulate import run_loops
+from curvao.control.bank import make_bank_entry
+from curvao.pipeline.loop_runs import run_loops
 from curvao.system import System, make_system_dataset
 
 REPO = Path(__file__).resolve().parents[1]

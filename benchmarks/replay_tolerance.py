@@ -4,7 +4,7 @@ Runs the same four sweep loops (gains 0.3, 0.5, 0.7, 0.9, in lockstep) at seeing
 1.0", defocus 0.9 m and 1.5 m, 3000 iterations, on the paper's system, once with each
 FFT back end, and prints the largest relative difference of the Strehl, the residual rms
 and the mirror-phase variance between the two. The back ends (pyFFTW, scipy.fft) differ
-in rounding as two machines do; the result sets curvao.replay.CROSS_MACHINE_RTOL.
+in rounding as two machines do; the result sets curvao.release.replay.CROSS_MACHINE_RTOL.
 
     python benchmarks/replay_tolerance.py          (about 25 min on two cores)
 """
@@ -27,10 +27,10 @@ COMPARED = ("strehl", "residual_rms", "dm_phase_variance")
 def run_one(out: str) -> None:
     import numpy as np
 
-    from curvao.bank import make_bank_entry
     from curvao.config import load_config
-    from curvao.simulate import run_loops
-    from curvao.sweep import loop_summary
+    from curvao.control.bank import make_bank_entry
+    from curvao.pipeline.loop_runs import run_loops
+    from curvao.pipeline.sweep import loop_summary
     from curvao.system import System, make_system_dataset
 
     cfg = load_config(Path(__file__).resolve().parents[1] / "config" / "config.yaml")

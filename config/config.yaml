@@ -17,15 +17,15 @@ wfs:
   grid: auto                   # Fresnel grid [px]: an int, or "auto" = per defocus, the smallest grid on
                                #   which no light up to Nyquist wraps into the 1.6 R collection disc,
                                #   a multiple of 16 with factors 2, 3, 5; light bound outside the disc
-                               #   is rolled off first (curvao.wfs.escape_taper): 640 px at l = 0.1 m
+                               #   is rolled off first (curvao.wfs.fresnel.escape_taper): 640 px at l = 0.1 m
                                #   and 0.2, 400 at 0.6, 384 from 0.7 m
-                               #   (curvao.wfs.fresnel_grid_size; checked in tests/test_wfs.py)
+                               #   (curvao.wfs.fresnel.fresnel_grid_size; checked in tests/test_wfs.py)
   field_stop_arcsec: 4.0       # sky area per sub-aperture for the sky background (not in the paper)
 
 dm:
   influence_pixels: 237        # Table 1: influence functions stored on 237 x 237
   outer_radius: 1.6            # electrodes of the outer ring reach 1.6 pupil radii; rim held at w = 0
-  min_curvature_radius_m: 13.0 # Table 1: minimal curvature radius; bounds |V| (see dm.py)
+  min_curvature_radius_m: 13.0 # Table 1: minimal curvature radius; bounds |V| (curvao.optics.bimorph)
   laplacian_per_volt: 1.0e-3   # surface Laplacian per volt [1/m/V]; sets the volt scale only
 
 source:
@@ -64,7 +64,7 @@ imaging:
   oversampling: 2              # image pixels per lambda/D at Nyquist = 2 (Nyquist sampling)
 
 realizations:                  # independent realisations: each its own phase screens and noise streams,
-                               #   derived from the master seed (curvao.realizations); realisation 0 is
+                               #   derived from the master seed (curvao.pipeline.realizations); realisation 0 is
                                #   the single-screen run. Results carry a `realization` dimension.
   count: 4                     # R of the Sec. 3 sweep and its fits (l0, g0, k2): mean +- spread over R
   sweep_window: 2              # realisations > 0 run, per seeing, only the defocus values within 2 steps
@@ -92,11 +92,11 @@ adaptive:                      # Sec. 4: the defocus adjusted during the loop (k
   rate_hz: 200.0               # Table 1 (Sec. 4): 200 Hz; the wind moves 2 m/s / 200 Hz = 0.28 px per frame
   screen_pixels: [256, 4352]   # Table 1 (Sec. 4) gives 4096 x 256; a 70 s run moves the 237 px window by
                                #   3898 px, so it needs 4136 columns, and the subharmonic screen is not
-                               #   periodic (curvao.turbulence): 4352 = 17 x 256 (square FFT cells), our
+                               #   periodic (curvao.atmosphere.phase_screens): 4352 = 17 x 256 (square FFT cells), our
                                #   choice. Generated in this stage with rng([seed, 1]), separate from the
                                #   Sec. 3 screen (rng([seed, 0])); the loops start at column 0
   iterations_per_seeing: 1000  # Sec. 4: the screen is rescaled to the next seeing every 5 s = 1000 iterations
-  controller:                  # Sec. 4: the in-loop defocus adjustment (curvao.adaptive.DefocusController)
+  controller:                  # Sec. 4: the in-loop defocus adjustment (curvao.control.defocus_control.DefocusController)
     start: 300                 # Sec. 4: first adjustment before iteration 300
     period: 4                  # Sec. 4: then every 4th iteration
     window: 100                # Sec. 4: mirror-phase variance averaged over the last 100 iterations (0.5 s)
@@ -111,7 +111,7 @@ adaptive:                      # Sec. 4: the defocus adjusted during the loop (k
                                #   (seeing of the long-exposure image that sets the initial defocus by Eq. 4;
                                #   it replaces the first step; null: the first step's seeing), magnitudes
                                #   (one run pair per star magnitude), figure (paper figure drawn from it, or null)
-    rising:                    # Fig. 4: seeing rising from 0.2" (see curvao.seeing for the 0.2-1.4" choice)
+    rising:                    # Fig. 4: seeing rising from 0.2" (see curvao.atmosphere.seeing_sequences for the 0.2-1.4" choice)
       sequence: rising
       start_arcsec: 0.2        # Fig. 4 / Sec. 4 text: from 0.2"
       stop_arcsec: 1.4         # Sec. 4 text and Table 1: to 1.4" (the caption's 0.05" steps reach 0.85")
@@ -150,14 +150,14 @@ adaptive:                      # Sec. 4: the defocus adjusted during the loop (k
     # recorded:                # a recorded seeing file (no recording ships with curvao), e.g.:
     #   sequence: file
     #   path: data/dimm.dat    # relative to the directory Snakemake runs in, or absolute
-    #   format: auto           # auto | mkwc | csv (curvao.seeing.read_seeing_file)
-    #   mode: index            # index: sample k -> step k; time: 1:1 replay (curvao.seeing.resample_to_steps)
+    #   format: auto           # auto | mkwc | csv (curvao.atmosphere.seeing_files.read_seeing_file)
+    #   mode: index            # index: sample k -> step k; time: 1:1 replay (curvao.atmosphere.seeing_sequences.resample_to_steps)
     #   steps: 14
     #   initial_seeing_arcsec: null
     #   magnitudes: [5.0]
     #   figure: null
 
-magnitude_scan:                # Fig. 6 over more magnitudes (curvao.magnitude_scan): the average Strehl
+magnitude_scan:                # Fig. 6 over more magnitudes (curvao.pipeline.magnitude_scan): the average Strehl
                                #   gained by adjusting the defocus against holding it, as a function of the
                                #   photons per sub-aperture, results/magnitude_scan.zarr; null: no scan
   scenario: faint              # the Fig. 6 scenario: random seeing 0.1-1.8", initial defocus set at 1.6"

@@ -24,8 +24,8 @@ from types import SimpleNamespace
 import xarray as xr
 
 from curvao.config import config_hash
-from curvao.sweep import finalize, run_sweep
-from curvao.sweep_store import store_hash
+from curvao.pipeline.sweep import run_sweep
+from curvao.pipeline.sweep_store import finalize, store_hash
 
 STARTUP_S = 30  # limit for the scheduler file and for the workers to connect
 ONE_THREAD = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}

@@ -24,6 +24,6 @@ def paper_system() -> System:
 
 def write_system_and_bank(cfg: dict, root: Path) -> System:
     """Build the system and the command-matrix bank of ``cfg`` into ``root`` (two stores)."""
-    from curvao.bank import write_system_and_bank as write
+    from curvao.control.bank import write_system_and_bank as write
 
     return write(cfg, root)

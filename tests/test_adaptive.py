@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from curvao.adaptive import (
+from curvao.control.defocus_control import (
     DefocusController,
     eq5_abscissa,
     mirror_phase,

@@ -7,7 +7,7 @@ import importlib.util
 import numpy as np
 import pytest
 
-from curvao.backend import array_module, module_of, to_host
+from curvao.compute.backend import array_module, module_of, to_host
 
 HAS_CUPY = importlib.util.find_spec("cupy") is not None
 

@@ -20,9 +20,10 @@ import pytest
 import yaml
 
 from curvao import config as C
-from curvao import seeing
-from curvao.seeing import SeeingFileError
-from curvao.turbulence import load_screen, screen_window
+from curvao.atmosphere import seeing_files
+from curvao.atmosphere.phase_screens import screen_window
+from curvao.atmosphere.screen_files import load_screen
+from curvao.atmosphere.seeing_files import SeeingFileError
 from test_config import _error, _with
 
 REPO = Path(__file__).resolve().parents[1]
@@ -30,7 +31,7 @@ DEFAULT = REPO / "config" / "config.yaml"
 TEST = REPO / "config" / "test.yaml"
 DATA = Path(__file__).parent / "data"
 
-SeeingFileWarning = getattr(seeing, "SeeingFileWarning", UserWarning)
+SeeingFileWarning = seeing_files.SeeingFileWarning
 
 
 @pytest.fixture(scope="module")
@@ -64,7 +65,7 @@ def _warned(record, words: str) -> str:
 def test_irregular_night_is_read_with_one_warning_per_irregularity():
     path = DATA / "mkwc_dimm_irregular.dat"
     with pytest.warns(SeeingFileWarning) as record:
-        t, s = seeing.read_seeing_file(path)
+        t, s = seeing_files.read_seeing_file(path)
     # from the file: 05:20:30 + 2 min steps; 05:26:30 twice (0.58, 0.62 -> mean 0.60);
     # 05:30:30 written after 05:32:30; 05:34:30 has no value; then 06:16:30 ...
     expected_t = [0, 120, 240, 360, 480, 600, 720, 960, 3360, 3480, 3600]
@@ -89,7 +90,7 @@ def test_user_reported_repeated_stamp_is_averaged(tmp_path):
     path = tmp_path / "night.dat"
     path.write_text("#\n" * 40 + "\n".join(lines) + "\n")
     with pytest.warns(SeeingFileWarning, match=r"lines 67, 68") as record:
-        t, s = seeing.read_seeing_file(path)
+        t, s = seeing_files.read_seeing_file(path)
     assert len(record) == 1
     assert t.size == 40 and np.all(np.diff(t) == 60.0)
     assert s[26] == pytest.approx(0.59, abs=1e-12)
@@ -102,7 +103,7 @@ def test_several_repeats_and_triplicates(tmp_path):
         "2009 10 01 05 21 00 0.40\n2009 10 01 05 22 00 0.30\n2009 10 01 05 22 00 0.50\n"
     )
     with pytest.warns(SeeingFileWarning, match=r"lines 1, 2, 3, 5, 6"):
-        t, s = seeing.read_seeing_file(path)
+        t, s = seeing_files.read_seeing_file(path)
     np.testing.assert_allclose(t, [0.0, 60.0, 120.0])
     np.testing.assert_allclose(s, [0.6, 0.4, 0.4], rtol=0, atol=1e-12)
 
@@ -113,10 +114,10 @@ def test_missing_value_markers_are_skipped(tmp_path):
     path = tmp_path / "d.dat"
     path.write_text("\n".join([*lines, "2009 10 01 05 30 00 0.70", "2009 10 01 05 32 00 x"]))
     with pytest.raises(SeeingFileError, match=r"line 9: seeing 'x' is not a number"):
-        seeing.read_seeing_file(path)  # anything else is an error
+        seeing_files.read_seeing_file(path)  # anything else is an error
     path.write_text("\n".join([*lines, "2009 10 01 05 30 00 0.70", "2009 10 01 05 31 00 0.8"]))
     with pytest.warns(SeeingFileWarning, match=r"7 sample\(s\) .* at lines 1, 2, 3, 4, 5, 6, 7,"):
-        time_s, values = seeing.read_seeing_file(path)
+        time_s, values = seeing_files.read_seeing_file(path)
     assert time_s.tolist() == [0.0, 60.0] and values.tolist() == [0.7, 0.8]
 
 
@@ -127,7 +128,7 @@ def test_csv_empty_cell_is_a_missing_value_and_unsorted_rows_are_sorted(tmp_path
         "2009-10-01T05:23:00,0.7\n2009-10-01T05:22:00,0.6\n"
     )
     with pytest.warns(SeeingFileWarning) as record:
-        t, s = seeing.read_seeing_file(path)
+        t, s = seeing_files.read_seeing_file(path)
     np.testing.assert_allclose(t, [0.0, 120.0, 180.0])
     np.testing.assert_allclose(s, [0.5, 0.6, 0.7])
     assert "line 3" in _warned(record, "no seeing value")
@@ -138,7 +139,7 @@ def test_a_file_of_missing_values_only_is_refused(tmp_path):
     path = tmp_path / "d.dat"
     path.write_text("2009 10 01 05 20 00 nan\n2009 10 01 05 22 00 ---\n")
     with pytest.raises(SeeingFileError, match="no seeing samples"), pytest.warns(SeeingFileWarning):
-        seeing.read_seeing_file(path)
+        seeing_files.read_seeing_file(path)
 
 
 def test_date_not_advanced_at_midnight_is_a_day_later(tmp_path):
@@ -149,7 +150,7 @@ def test_date_not_advanced_at_midnight_is_a_day_later(tmp_path):
         "2009 10 31 00 01 00 0.60\n2009 10 31 00 02 30 0.65\n"
     )
     with pytest.warns(SeeingFileWarning, match=r"midnight.*line 3") as record:
-        t, s = seeing.read_seeing_file(path)
+        t, s = seeing_files.read_seeing_file(path)
     assert len(record) == 1
     np.testing.assert_allclose(t, [0.0, 90.0, 180.0, 270.0], rtol=0, atol=1e-6)
     np.testing.assert_allclose(s, [0.5, 0.55, 0.6, 0.65])
@@ -159,13 +160,13 @@ def test_seconds_of_day_wrapping_at_midnight(tmp_path):
     path = tmp_path / "s.csv"
     path.write_text("time_s,seeing\n86280,0.5\n86370,0.6\n60,0.7\n150,0.8\n")
     with pytest.warns(SeeingFileWarning, match=r"midnight.*line 4"):
-        t, _ = seeing.read_seeing_file(path)
+        t, _ = seeing_files.read_seeing_file(path)
     np.testing.assert_allclose(t, [0.0, 90.0, 180.0, 270.0])
 
 
 def test_a_sound_night_gives_no_warning(recwarn):
-    seeing.read_seeing_file(DATA / "mkwc_dimm_sample.dat")  # crosses midnight and month end
-    seeing.read_seeing_file(DATA / "seeing_sample.csv")
+    seeing_files.read_seeing_file(DATA / "mkwc_dimm_sample.dat")  # crosses midnight and month end
+    seeing_files.read_seeing_file(DATA / "seeing_sample.csv")
     assert not [w for w in recwarn if issubclass(w.category, SeeingFileWarning)]
 
 
@@ -181,13 +182,13 @@ def test_seeing_out_of_the_configured_range_names_file_and_line(tmp_path, value)
     path = tmp_path / "d.dat"
     path.write_text(_GOOD + f"2009 10 01 05 24 00 {value}\n")
     with pytest.raises(SeeingFileError) as info:
-        seeing.read_seeing_file(path)
+        seeing_files.read_seeing_file(path)
     assert str(info.value).startswith(f"{path}, line 3: ")
     assert "0.01" in str(info.value) and "5" in str(info.value)
 
 
 def test_seeing_range_is_the_schema_range():
-    lo, hi = seeing.SEEING_LIMITS_ARCSEC
+    lo, hi = seeing_files.SEEING_LIMITS_ARCSEC
     schema = C.load_schema()
     see = schema["properties"]["sweep"]["properties"]["seeing_arcsec"]["properties"]
     spec = schema["properties"]["adaptive"]["properties"]["scenarios"]["additionalProperties"]
@@ -200,11 +201,11 @@ def test_utf16_file_names_file_and_line(tmp_path):
     path = tmp_path / "d.dat"
     path.write_bytes(_GOOD.encode("utf-16"))
     with pytest.raises(SeeingFileError, match=r"line 1: .*UTF-16") as info:
-        seeing.read_seeing_file(path)
+        seeing_files.read_seeing_file(path)
     assert str(path) in str(info.value)
     path.write_bytes(_GOOD.encode("utf-16-le"))  # no byte-order mark: NUL bytes
     with pytest.raises(SeeingFileError, match=r"line 1: .*(NUL|binary)"):
-        seeing.read_seeing_file(path)
+        seeing_files.read_seeing_file(path)
 
 
 def test_binary_file_names_file_and_line(tmp_path):
@@ -212,24 +213,24 @@ def test_binary_file_names_file_and_line(tmp_path):
     np.save(path.with_suffix(".npy"), np.ones(50))
     path.write_bytes(path.with_suffix(".npy").read_bytes())
     with pytest.raises(SeeingFileError, match=r"d\.dat, line 1: .*(binary|UTF-8)"):
-        seeing.read_seeing_file(path)
+        seeing_files.read_seeing_file(path)
     path.write_bytes(_GOOD.encode() + b"\x00\x01\x02\n")
     with pytest.raises(SeeingFileError, match=r"line 3: .*binary"):
-        seeing.read_seeing_file(path)
+        seeing_files.read_seeing_file(path)
 
 
 def test_latin1_degree_sign_in_a_comment_is_accepted_but_not_in_data(tmp_path):
     path = tmp_path / "d.dat"
     path.write_bytes(b"# DIMM at 30\xb0 zenith distance\n" + _GOOD.encode())
-    _, s = seeing.read_seeing_file(path)
+    _, s = seeing_files.read_seeing_file(path)
     np.testing.assert_allclose(s, [0.5, 0.6])
     path.write_bytes(_GOOD.encode() + b"2009 10 01 05 24 00 0.5\xb0\n")
     with pytest.raises(SeeingFileError, match=r"line 3: .*UTF-8"):
-        seeing.read_seeing_file(path)
+        seeing_files.read_seeing_file(path)
     csv = tmp_path / "s.csv"
     csv.write_bytes(b"time,seeing (\xb0)\n0,0.5\n")
     with pytest.raises(SeeingFileError, match=r"s\.csv, line 1: .*UTF-8"):
-        seeing.read_seeing_file(csv)
+        seeing_files.read_seeing_file(csv)
 
 
 # ---------------------------------------------------------------------------------------

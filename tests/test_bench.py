@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from curvao import bench
-from curvao.bank import make_bank_entry
-from curvao.fft import FFTProbe
-from curvao.simulate import run_loop, run_loops
+from curvao.compute.fft import FFTProbe
+from curvao.control.bank import make_bank_entry
+from curvao.pipeline.loop_runs import run_loop, run_loops
 from paper_system import paper_config, paper_system
 
 

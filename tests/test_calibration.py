@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from curvao.bank import make_bank_entry
-from curvao.calibration import command_matrix, interaction_matrix
 from curvao.config import defocus_values
+from curvao.control.bank import make_bank_entry
+from curvao.control.interaction import command_matrix, interaction_matrix
 from paper_system import paper_config, paper_system
 
 

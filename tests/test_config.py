@@ -11,6 +11,7 @@ import pytest
 import yaml
 
 from curvao import config as C
+from curvao.config import loading
 
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT = REPO / "config" / "config.yaml"
@@ -25,7 +26,7 @@ def default_cfg() -> dict:
 
 def _with(cfg: dict, update: dict) -> dict:
     out = copy.deepcopy(cfg)
-    C._deep_merge(out, update)
+    loading._deep_merge(out, update)
     return out
 
 

@@ -1,4 +1,4 @@
-"""Tests of the bimorph-mirror influence functions (src/curvao/dm.py).
+"""Tests of the bimorph-mirror influence functions (src/curvao/bimorph.py).
 
 Independent references used here:
 - the exact paraboloid ``c (r^2 - R_rim^2) / 4`` for equal voltages;
@@ -25,7 +25,7 @@ import numpy as np
 import pytest
 import yaml
 
-from curvao import dm, pupil
+from curvao.optics import bimorph, pupil
 
 D = 7.9
 R = D / 2
@@ -44,7 +44,7 @@ def _layout(npx: int) -> tuple[int, float]:
 def _ifs(npx: int, mask: bool = False) -> np.ndarray:
     n, dx = _layout(npx)
     pm = pupil.make_annular_pupil(n, dx, D, 2 * R_IN) if mask else None
-    return dm.make_influence_functions(n, dx, RINGS, R_IN, R, RIM, C_V, pupil_mask=pm)
+    return bimorph.make_influence_functions(n, dx, RINGS, R_IN, R, RIM, C_V, pupil_mask=pm)
 
 
 @pytest.fixture(scope="module")
@@ -98,7 +98,7 @@ def test_staircase_rim_error_is_first_order():
     for npx in (64, 128):
         dx = D / npx
         n = 2 * int(np.floor(RIM / dx)) + 3
-        ifs = dm._solve_electrodes(n, dx, RINGS, R_IN, R, RIM, C_V, shortley_weller=False)
+        ifs = bimorph._solve_electrodes(n, dx, RINGS, R_IN, R, RIM, C_V, shortley_weller=False)
         r, _ = pupil.polar_coordinates(n, dx)
         m = pupil.make_annular_pupil(n, dx, D, 2 * R_IN)
         errs.append(_rel_rms(ifs.sum(axis=0)[m], (C_V * (r**2 - RIM**2) / 4)[m]))
@@ -169,18 +169,18 @@ def test_fd_laplacian_equals_voltage_pattern(small):
     rng = np.random.default_rng(1)
     for volts in (np.eye(80)[30], rng.standard_normal(80)):
         w = np.tensordot(volts, small, axes=1)
-        lap = dm.surface_laplacian(w, dx)
+        lap = bimorph.surface_laplacian(w, dx)
         expected = C_V * volts[lab]
         assert np.max(np.abs(lap - expected)) < 1e-9 * C_V * np.max(np.abs(volts))
     # single electrode: c_V inside it, 0 elsewhere
-    lap = dm.surface_laplacian(small[30], dx)
+    lap = bimorph.surface_laplacian(small[30], dx)
     assert np.allclose(lap[lab == 30], C_V, rtol=1e-9, atol=0)
     assert np.max(np.abs(lap[lab != 30])) < 1e-9 * C_V
 
 
 def test_influence_functions_linear_in_c(small):
     n, dx = _layout(64)
-    twice = dm.make_influence_functions(n, dx, RINGS, R_IN, R, RIM, 2 * C_V)
+    twice = bimorph.make_influence_functions(n, dx, RINGS, R_IN, R, RIM, 2 * C_V)
     assert np.allclose(twice, 2 * small, rtol=1e-12, atol=0)
 
 
@@ -245,19 +245,19 @@ def test_surface_laplacian_of_quadratic():
     n, dx = 21, 0.1
     y, x = pupil.grid_coordinates(n, dx)
     w = 3.0 * x**2 - 0.5 * y**2 + 2.0 * x * y + x
-    lap = dm.surface_laplacian(np.stack([w, 2 * w]), dx)
+    lap = bimorph.surface_laplacian(np.stack([w, 2 * w]), dx)
     assert lap.shape == (2, n - 2, n - 2)
     assert np.allclose(lap[0], 5.0, rtol=1e-10)
     assert np.allclose(lap[1], 10.0, rtol=1e-10)
 
 
 def test_voltage_limit_gives_min_curvature_radius():
-    vmax = dm.voltage_limit(13.0, 1e-3)
+    vmax = bimorph.voltage_limit(13.0, 1e-3)
     assert vmax == pytest.approx(2 / 13e-3)  # 153.8 V
     # independent check: all electrodes at vmax, fit w = a r^2 + b over the pupil,
     # curvature radius 1 / (2a) must be the 13 m minimum
     n, dx = _layout(48)
-    w = vmax * dm.make_influence_functions(n, dx, RINGS, R_IN, R, RIM, 1e-3).sum(axis=0)
+    w = vmax * bimorph.make_influence_functions(n, dx, RINGS, R_IN, R, RIM, 1e-3).sum(axis=0)
     r, _ = pupil.polar_coordinates(n, dx)
     m = pupil.make_annular_pupil(n, dx, D, 2 * R_IN)
     a, _ = np.linalg.lstsq(np.stack([r[m] ** 2, np.ones(m.sum())], 1), w[m], rcond=None)[0]
@@ -266,11 +266,11 @@ def test_voltage_limit_gives_min_curvature_radius():
 
 def test_input_validation():
     with pytest.raises(ValueError):
-        dm.make_influence_functions(11, 0.1, RINGS, 0.1, 0.5, 0.4, C_V)
+        bimorph.make_influence_functions(11, 0.1, RINGS, 0.1, 0.5, 0.4, C_V)
     with pytest.raises(ValueError):
-        dm.make_influence_functions(11, 0.1, RINGS, 0.1, 0.5, 0.8, C_V, np.ones((5, 5), bool))
+        bimorph.make_influence_functions(11, 0.1, RINGS, 0.1, 0.5, 0.8, C_V, np.ones((5, 5), bool))
     with pytest.raises(ValueError):
-        dm.voltage_limit(0.0, C_V)
+        bimorph.voltage_limit(0.0, C_V)
 
 
 # --------------------------------------------------------------------------- paper size
@@ -284,7 +284,7 @@ def test_paper_size_influence_functions():
     n = dmc["influence_pixels"]
     mask = pupil.make_annular_pupil(n, dx, tel["diameter_m"], tel["obstruction_m"])
     t0 = time.perf_counter()
-    ifs = dm.make_influence_functions(
+    ifs = bimorph.make_influence_functions(
         n,
         dx,
         wfs["rings"],

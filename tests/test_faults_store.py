@@ -31,9 +31,9 @@ import xarray as xr
 import zarr
 
 from curvao import store
-from curvao.bank import make_bank_entry
 from curvao.cli import main
 from curvao.config import defocus_label, defocus_values, load_config
+from curvao.control.bank import make_bank_entry
 from paper_system import write_system_and_bank
 
 REPO = Path(__file__).resolve().parents[1]
@@ -182,7 +182,7 @@ def test_store_without_checksums_is_refused_for_computation_and_warned_in_show(r
 
 
 def test_show_of_a_work_store_warns_of_nothing(cfg, tmp_path, capsys):
-    from curvao.sweep import open_or_create_work_store
+    from curvao.pipeline.sweep_store import open_or_create_work_store
 
     work = tmp_path / "results" / "work" / "sweep.zarr"
     open_or_create_work_store(work, cfg)
@@ -215,7 +215,7 @@ def test_seal_records_checksums_in_an_older_store_keeping_its_time(results, caps
 
 def test_snakemake_start_names_damaged_and_unchecked_stores(results):
     """Snakemake judges stores by their times only: it saw nothing to do."""
-    from curvao.snakehooks import store_warnings
+    from curvao.workflow.snakehooks import store_warnings
 
     assert store_warnings(results) == []
     (chunk,) = _chunks(results / "bank.zarr" / "command_matrix")

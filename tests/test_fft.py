@@ -9,7 +9,7 @@ import sys
 import numpy as np
 import pytest
 
-from curvao import fft
+from curvao.compute import fft
 
 
 @pytest.mark.parametrize("backend", ["fftw", "scipy"])
@@ -57,7 +57,7 @@ def test_wisdom_is_written_and_malformed_file_is_named(tmp_path, monkeypatch):
 _CHILD = """
 import hashlib, sys
 import numpy as np
-from curvao.fft import FresnelFFT
+from curvao.compute.fft import FresnelFFT
 n = int(sys.argv[1])
 eng = FresnelFFT(n, backend="fftw")
 rng = np.random.default_rng(0)
@@ -83,7 +83,7 @@ def test_processes_sharing_wisdom_give_identical_bits(tmp_path):
 
 def test_scipy_and_fftw_sensors_agree(monkeypatch):
     """The same fields through both engines: signals equal to float32 rounding."""
-    from curvao.wfs import make_curvature_sensor
+    from curvao.wfs.curvature import make_curvature_sensor
 
     m, dx = 64, 0.125
     yy, xx = np.indices((m, m)) - m // 2
@@ -129,7 +129,7 @@ def test_timing_an_engine_between_measurements_changes_nothing(backend, monkeypa
     """time_iteration leaves the field zero, so a sensor measures the same bits after it."""
     if backend == "fftw":
         pytest.importorskip("pyfftw")
-    from curvao.wfs import make_curvature_sensor
+    from curvao.wfs.curvature import make_curvature_sensor
 
     monkeypatch.setenv("CURVAO_FFT", backend)
     m, dx = 64, 0.125

@@ -19,7 +19,12 @@ import xarray as xr
 
 from curvao import store
 from curvao.config import load_config
-from curvao.figures import FIG2_FITS_VARIABLES, format_plus_minus, plot_fig2, save_figure
+from curvao.plots.sweep_figures import (
+    FIG2_FITS_VARIABLES,
+    format_plus_minus,
+    plot_fig2,
+    save_figure,
+)
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -72,7 +77,8 @@ def synthetic_sweep(cfg: dict, n_seeing: int = 7) -> xr.Dataset:
 
 
 def synthetic_fits(sweep: xr.Dataset, k2: float = 0.68, k2_unc: float = 0.07) -> xr.Dataset:
-    """A fits store computed from a sweep by direct search (independent of curvao.fits)."""
+    """A fits store computed from a sweep by direct search (independent of
+    curvao.pipeline.defocus_law)."""
     strehl = sweep["strehl"].values
     defocus = sweep["defocus"].values
     gain = sweep["gain"].values

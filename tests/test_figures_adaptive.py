@@ -1,6 +1,7 @@
-"""Figures 3-6 from a synthetic adaptive store (schema of curvao.scenarios).
+"""Figures 3-6 from a synthetic adaptive store (schema of curvao.pipeline.section4).
 
-The store is built by :func:`curvao.scenarios.make_adaptive_dataset` from made-up series
+The store is built by :func:`curvao.pipeline.adaptive_store.make_adaptive_dataset` from made-up
+series
 (no loop is run; the numbers are not physics). The tests check that the figures draw
 exactly the stored values with the paper's conventions (solid adjusted, dotted held,
 circles for the seeing, the Fig. 6 magnitude colours), say which scenario is missing, and
@@ -20,10 +21,10 @@ import numpy as np
 import pytest
 import xarray as xr
 
-from curvao import scenarios as S
 from curvao.config import load_config
-from curvao.figures import format_plus_minus
-from curvao.figures_adaptive import plot_fig3, plot_scenario_figure
+from curvao.pipeline import adaptive_store, scenarios
+from curvao.plots.adaptive_figures import plot_fig3, plot_scenario_figure
+from curvao.plots.sweep_figures import format_plus_minus
 from curvao.store import provenance, write_store
 
 REPO = Path(__file__).resolve().parents[1]
@@ -38,20 +39,20 @@ def cfg() -> dict:
 def synthetic_store(cfg: dict, recording: bool = False) -> xr.Dataset:
     """An adaptive store with made-up series for every configured scenario."""
     c = copy.deepcopy(cfg)
-    runs_cfg = S.expand_scenarios(c)
+    runs_cfg = scenarios.expand_scenarios(c)
     if recording:
         rec = ((0.0, 120.0, 240.0, 360.0), (0.5, 0.7, 0.6, 0.9))
         runs_cfg = [
             *runs_cfg,
-            S.Scenario("rec", "rec", 5.0, "file", (0.5, 0.7, 0.6), 0.5, None, rec),
+            scenarios.Scenario("rec", "rec", 5.0, "file", (0.5, 0.7, 0.6), 0.5, None, rec),
         ]
     per = int(c["adaptive"]["iterations_per_seeing"])
     rng = np.random.default_rng(0)
     runs, plans = {}, {}
     for r, (k, sc) in itertools.product(range(c["realizations"]["adaptive"]), enumerate(runs_cfg)):
         n = len(sc.steps) * per
-        plans[(r, sc.name)] = S.ScenarioPlan(0.3, 0.4, 0.5, 0.47, 0.8)
-        for j, mode in enumerate(S.MODES):
+        plans[(r, sc.name)] = scenarios.ScenarioPlan(0.3, 0.4, 0.5, 0.47, 0.8)
+        for j, mode in enumerate(scenarios.MODES):
             strehl = np.clip(0.6 - 0.2 * j + 0.05 * rng.standard_normal(n) - 0.02 * k, 0, 1)
             defocus = np.full(n, 0.5)
             if mode == "adjusted":
@@ -65,7 +66,7 @@ def synthetic_store(cfg: dict, recording: bool = False) -> xr.Dataset:
                 "residual_rms": np.ones(n),
                 "switches": int(mode == "adjusted"),
             }
-    ds = S.make_adaptive_dataset(runs_cfg, plans, runs, c, 1.23, 0.08, 0.7, 0.05)
+    ds = adaptive_store.make_adaptive_dataset(runs_cfg, plans, runs, c, 1.23, 0.08, 0.7, 0.05)
     ds.attrs.update(provenance(c, "adaptive"))
     return ds
 
@@ -170,8 +171,8 @@ def test_figure_rules_write_png_and_pdf_from_the_store(cfg, tmp_path):
     targets = [f"results/figures/fig{n}.png" for n in (3, 4, 5, 6)]
     cmd = [
         sys.executable, "-m", "snakemake", "-j2", "--snakefile", str(REPO / "Snakefile"),
-        "--directory", str(tmp_path), *targets, "--allowed-rules", "fig3", "fig4", "fig5",
-        "fig6", "--configfile", str(TEST_CONFIG),
+        "--directory", str(tmp_path), *targets, "--allowed-rules", "section4_figure",
+        "--configfile", str(TEST_CONFIG),
     ]  # fmt: skip
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300, check=False)
     assert proc.returncode == 0, proc.stdout + proc.stderr
@@ -181,3 +182,20 @@ def test_figure_rules_write_png_and_pdf_from_the_store(cfg, tmp_path):
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
         assert pdf.read_bytes()[:5] == b"%PDF-"
         assert (tmp_path / "logs" / "figures" / f"fig{n}.log").is_file()
+
+
+def test_one_caption_serves_each_sec4_figure(cfg):
+    """The wildcard rule's caption template gives each figure its own text."""
+    import types
+
+    import jinja2
+
+    text = (REPO / "workflow" / "report" / "section4_figure.rst").read_text()
+    seen = set()
+    for n in ("3", "4", "5", "6"):
+        smk = types.SimpleNamespace(wildcards=types.SimpleNamespace(number=n), config=cfg)
+        out = jinja2.Environment().from_string(text).render(snakemake=smk)
+        assert f"(paper Fig. {n})" in out, n
+        assert all(f"(paper Fig. {m})" not in out for m in "3456" if m != n), n
+        seen.add(out)
+    assert len(seen) == 4

@@ -1,4 +1,5 @@
-"""Tests of curvao.fits: optimum per seeing, constant-defocus curves, Eq. 4 and the k2 fit.
+"""Tests of curvao.pipeline.defocus_law: optimum per seeing, constant-defocus curves, Eq. 4 and the
+k2 fit.
 
 The sweep datasets here are synthetic, with a known maximum: Strehl
 ``0.9 - (l - l_true)^2 - 0.1 (g - 0.5)^2`` on the sweep grid, so that the best defocus is
@@ -13,17 +14,12 @@ import numpy as np
 import pytest
 import xarray as xr
 
-from curvao import imaging as im
 from curvao import store
 from curvao.config import load_config
-from curvao.fits import (
-    constant_defocus_curves,
-    eq4_abscissa,
-    fit_through_origin,
-    make_fits_dataset,
-    optimum,
-    snap,
-)
+from curvao.control.bank import snap
+from curvao.optics import seeing_limited
+from curvao.pipeline.defocus_law import eq4_abscissa, fit_through_origin, make_fits_dataset
+from curvao.pipeline.sweep_optimum import constant_defocus_curves, optimum
 from curvao.units import ARCSEC, seeing_to_r0
 
 REPO = Path(__file__).resolve().parents[1]
@@ -123,7 +119,7 @@ def test_eq4_abscissa_hand_check_for_the_paper(paper_cfg):
     )
     # at 0.8" seeing, theta50(1.65 um) = 0.734" (Kolmogorov, annular pupil): x ~ 1 m, and the
     # paper's k2 = 0.68 gives l0 ~ 0.7 m, inside the 0.6 .. 0.8 m where the loops peak
-    theta = im.kolmogorov_theta50(1.65e-6, float(seeing_to_r0(0.8, 1.65e-6)), 7.9, 1.0)
+    theta = seeing_limited.kolmogorov_theta50(1.65e-6, float(seeing_to_r0(0.8, 1.65e-6)), 7.9, 1.0)
     assert theta / ARCSEC == pytest.approx(0.734, abs=0.002)
     x = eq4_abscissa(theta, 1.65e-6, 0.7e-6, 474.0, 80, 7.9)
     assert x == pytest.approx(1.075, abs=0.003)

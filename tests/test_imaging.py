@@ -1,4 +1,5 @@
-"""Tests of curvao.imaging against analytic diffraction results and independent computations.
+"""Tests of curvao.optics.focal_plane against analytic diffraction results and independent
+computations.
 
 Measured when these tests were written (2-core machine):
 * Airy theta50 (unobstructed 220-px pupil, oversampling 2, Fourier EE): +4.5e-4 relative to
@@ -20,8 +21,8 @@ from scipy.integrate import quad
 from scipy.optimize import brentq
 from scipy.special import j0, j1
 
-from curvao import imaging as im
-from curvao.pupil import crop, make_annular_pupil
+from curvao.optics import focal_plane, seeing_limited
+from curvao.optics.pupil import crop, make_annular_pupil
 
 WAVELENGTH = 1.65e-6  # imaging wavelength of Table 1 [m]
 D = 7.9  # telescope diameter [m]
@@ -40,7 +41,7 @@ def kolmogorov_screens(pupil: np.ndarray, r0_px: float, count: int, rng) -> np.n
     The piston-removed covariance ``-J D J / 2`` (``D_ij = 6.88 (r_ij / r0)^(5/3)``, ``J`` the
     centring matrix) plus an arbitrary piston variance is positive definite; its Cholesky
     factor colours white noise. Tip-tilt and all other modes have their exact statistics,
-    independently of curvao.turbulence.
+    independently of curvao.atmosphere.phase_screens.
     """
     yy, xx = np.nonzero(pupil)
     sep = np.hypot(yy[:, None] - yy[None, :], xx[:, None] - xx[None, :])
@@ -59,23 +60,25 @@ def pupil220():
 
 
 def test_fft_size_and_pixel_scale():
-    assert im.fft_size(220, 2.0) == 440
-    assert im.fft_size(101, 2.0) == 202
-    assert im.fft_size(101, 1.5) == 152  # ceil(151.5) = 152, already even
-    assert im.fft_size(100, 1.51) == 152  # ceil(151) = 151 -> 152
+    assert focal_plane.fft_size(220, 2.0) == 440
+    assert focal_plane.fft_size(101, 2.0) == 202
+    assert focal_plane.fft_size(101, 1.5) == 152  # ceil(151.5) = 152, already even
+    assert focal_plane.fft_size(100, 1.51) == 152  # ceil(151) = 151 -> 152
     # Nyquist: an image pixel is half of lambda / D when the grid spans D
-    assert im.image_pixel_scale(1e-6, 0.01, 200) == pytest.approx(0.5 * 1e-6 / (100 * 0.01))
+    assert focal_plane.image_pixel_scale(1e-6, 0.01, 200) == pytest.approx(
+        0.5 * 1e-6 / (100 * 0.01)
+    )
     with pytest.raises(ValueError):
-        im.fft_size(64, 0.5)
+        focal_plane.fft_size(64, 0.5)
 
 
 @pytest.mark.parametrize("n", [64, 220])
 def test_airy_theta50(n):
     dx = D / n
     pupil = make_annular_pupil(n, dx, D, 0.0)
-    img = im.psf(np.zeros((n, n)), pupil, oversampling=2.0)
-    scale = im.image_pixel_scale(WAVELENGTH, dx, img.shape[0])
-    t50 = im.theta50(img, scale)
+    img = focal_plane.psf(np.zeros((n, n)), pupil, oversampling=2.0)
+    scale = focal_plane.image_pixel_scale(WAVELENGTH, dx, img.shape[0])
+    t50 = focal_plane.theta50(img, scale)
     # pixelisation: the pixel-count area differs from pi D^2 / 4; theta50 scales as area^-1/2
     d_equal_area = np.sqrt(4.0 * pupil.sum() / np.pi) * dx
     area_error = pupil.sum() / (np.pi * n**2 / 4) - 1.0
@@ -89,9 +92,9 @@ def test_airy_pixel_method_converges_with_sampling():
     ref = airy_theta50(WAVELENGTH, D)
     errors = []
     for oversampling in (2.0, 4.0, 8.0):
-        img = im.psf(np.zeros((n, n)), pupil, oversampling)
-        scale = im.image_pixel_scale(WAVELENGTH, D / n, img.shape[0])
-        errors.append(abs(im.theta50(img, scale, method="pixel") / ref - 1.0))
+        img = focal_plane.psf(np.zeros((n, n)), pupil, oversampling)
+        scale = focal_plane.image_pixel_scale(WAVELENGTH, D / n, img.shape[0])
+        errors.append(abs(focal_plane.theta50(img, scale, method="pixel") / ref - 1.0))
     # piecewise-constant pixels blur the core: error ~ (pixel / theta50)^2
     assert errors[0] > errors[1] > errors[2]
     assert errors[2] < 0.01
@@ -100,9 +103,9 @@ def test_airy_pixel_method_converges_with_sampling():
 
 def test_annular_diffraction_theta50(pupil220):
     pupil, dx = pupil220
-    img = im.psf(np.zeros(pupil.shape), pupil)
-    t50 = im.theta50(img, im.image_pixel_scale(WAVELENGTH, dx, img.shape[0]))
-    ref = im.kolmogorov_theta50(WAVELENGTH, np.inf, D, OBS)
+    img = focal_plane.psf(np.zeros(pupil.shape), pupil)
+    t50 = focal_plane.theta50(img, focal_plane.image_pixel_scale(WAVELENGTH, dx, img.shape[0]))
+    ref = seeing_limited.kolmogorov_theta50(WAVELENGTH, np.inf, D, OBS)
     assert t50 / ref == pytest.approx(1.0, abs=1e-3)
     # the obstruction moves light into the rings: theta50 larger than the clear pupil's
     assert ref > 1.01 * airy_theta50(WAVELENGTH, D)
@@ -111,9 +114,9 @@ def test_annular_diffraction_theta50(pupil220):
 def test_semi_analytic_reduces_to_airy():
     theta = np.linspace(0.02, 6.0, 40) * WAVELENGTH / D
     v = np.pi * D * theta / WAVELENGTH
-    ee = im.kolmogorov_encircled_energy(theta, WAVELENGTH, np.inf, D, 0.0)
+    ee = seeing_limited.kolmogorov_encircled_energy(theta, WAVELENGTH, np.inf, D, 0.0)
     np.testing.assert_allclose(ee, 1.0 - j0(v) ** 2 - j1(v) ** 2, atol=1e-9)
-    assert im.kolmogorov_theta50(WAVELENGTH, np.inf, D, 0.0) == pytest.approx(
+    assert seeing_limited.kolmogorov_theta50(WAVELENGTH, np.inf, D, 0.0) == pytest.approx(
         airy_theta50(WAVELENGTH, D), rel=1e-9
     )
 
@@ -123,7 +126,7 @@ def test_semi_analytic_quadrature_against_adaptive_quad():
     theta = np.array([0.3, 1.0, 3.0]) * WAVELENGTH / r0
 
     def otf(f):
-        tel = im.annular_pupil_otf(np.array([WAVELENGTH * f]), D, OBS)[0]
+        tel = seeing_limited.annular_pupil_otf(np.array([WAVELENGTH * f]), D, OBS)[0]
         return tel * np.exp(-3.44 * (WAVELENGTH * f / r0) ** (5 / 3))
 
     f_max = 5 * r0 / WAVELENGTH
@@ -131,7 +134,7 @@ def test_semi_analytic_quadrature_against_adaptive_quad():
         2 * np.pi * t * quad(lambda f, t=t: otf(f) * j1(2 * np.pi * f * t), 0, f_max, limit=500)[0]
         for t in theta
     ]
-    got = im.kolmogorov_encircled_energy(theta, WAVELENGTH, r0, D, OBS)
+    got = seeing_limited.kolmogorov_encircled_energy(theta, WAVELENGTH, r0, D, OBS)
     np.testing.assert_allclose(got, ref, atol=1e-7)
 
 
@@ -142,10 +145,14 @@ def test_semi_analytic_seeing_fwhm():
     h = 1e-4 * scale
 
     def profile(t):  # PSF(theta) = EE'(theta) / (2 pi theta), up to a constant
-        ee = im.kolmogorov_encircled_energy(np.array([t - h, t + h]), WAVELENGTH, r0, D, OBS)
+        ee = seeing_limited.kolmogorov_encircled_energy(
+            np.array([t - h, t + h]), WAVELENGTH, r0, D, OBS
+        )
         return (ee[1] - ee[0]) / (2 * h) / (2 * np.pi * t)
 
-    peak = im.kolmogorov_encircled_energy(np.array(h), WAVELENGTH, r0, D, OBS) / (np.pi * h**2)
+    peak = seeing_limited.kolmogorov_encircled_energy(np.array(h), WAVELENGTH, r0, D, OBS) / (
+        np.pi * h**2
+    )
     half = brentq(lambda t: profile(t) - 0.5 * peak, 0.2 * scale, 0.8 * scale, xtol=1e-6 * scale)
     assert 2 * half / scale == pytest.approx(0.976, rel=0.01)
 
@@ -159,15 +166,17 @@ def test_annular_otf_against_numerical_autocorrelation():
     spec = scipy.fft.fft2(big)
     auto = scipy.fft.ifft2(np.abs(spec) ** 2).real / pupil.sum()
     lags = np.array([0, 20, 60, 120, 200, 300, 370, 385])
-    got = im.annular_pupil_otf(lags * dx, D, OBS)
+    got = seeing_limited.annular_pupil_otf(lags * dx, D, OBS)
     np.testing.assert_allclose(auto[0, lags], got, atol=6e-3)
-    assert im.annular_pupil_otf(np.array([0.0]), D, OBS)[0] == pytest.approx(1.0)
-    assert im.annular_pupil_otf(np.array([D, 1.2 * D]), D, OBS) == pytest.approx([0.0, 0.0])
+    assert seeing_limited.annular_pupil_otf(np.array([0.0]), D, OBS)[0] == pytest.approx(1.0)
+    assert seeing_limited.annular_pupil_otf(np.array([D, 1.2 * D]), D, OBS) == pytest.approx(
+        [0.0, 0.0]
+    )
 
 
 def test_flat_phase_peak_is_strehl_one(pupil220):
     pupil, _ = pupil220
-    img = im.psf(np.zeros(pupil.shape), pupil)
+    img = focal_plane.psf(np.zeros(pupil.shape), pupil)
     n_fft = img.shape[0]
     c = n_fft // 2
     assert np.unravel_index(np.argmax(img), img.shape) == (c, c)
@@ -175,21 +184,21 @@ def test_flat_phase_peak_is_strehl_one(pupil220):
     # a grey (apodised) pupil: peak = (sum P)^2 / (n_fft^2 sum P^2)
     r = np.hypot(*np.meshgrid(np.arange(64) - 32, np.arange(64) - 32, indexing="ij"))
     grey = np.clip(1.0 - r / 32, 0, None)
-    g = im.psf(np.zeros((64, 64)), grey)
+    g = focal_plane.psf(np.zeros((64, 64)), grey)
     assert g[64, 64] == pytest.approx(grey.sum() ** 2 / (128**2 * (grey**2).sum()), rel=1e-5)
 
 
 def test_tilt_moves_psf_by_expected_pixels(pupil220):
     pupil, dx = pupil220
     n = pupil.shape[0]
-    n_fft = im.fft_size(n, 2.0)
+    n_fft = focal_plane.fft_size(n, 2.0)
     shift = (3, -5)  # image pixels (rows, columns)
     y, x = np.meshgrid(np.arange(n) * dx, np.arange(n) * dx, indexing="ij")
-    scale = im.image_pixel_scale(WAVELENGTH, dx, n_fft)
+    scale = focal_plane.image_pixel_scale(WAVELENGTH, dx, n_fft)
     # a wavefront tilt of (ty, tx) rad is phi = 2 pi (ty y + tx x) / lambda
     phase = 2 * np.pi * (shift[0] * scale * y + shift[1] * scale * x) / WAVELENGTH
-    flat = im.psf(np.zeros((n, n)), pupil)
-    tilted = im.psf(phase, pupil)
+    flat = focal_plane.psf(np.zeros((n, n)), pupil)
+    tilted = focal_plane.psf(phase, pupil)
     c = n_fft // 2
     assert np.unravel_index(np.argmax(tilted), tilted.shape) == (c + shift[0], c + shift[1])
     np.testing.assert_allclose(tilted, np.roll(flat, shift, axis=(0, 1)), atol=1e-6 * flat.max())
@@ -199,10 +208,10 @@ def test_parseval_and_batch(pupil220):
     pupil, _ = pupil220
     rng = np.random.default_rng(3)
     phases = rng.normal(scale=3.0, size=(3, *pupil.shape))
-    imgs = im.psf(phases, pupil)
+    imgs = focal_plane.psf(phases, pupil)
     np.testing.assert_allclose(imgs.sum(axis=(-2, -1)), 1.0, atol=1e-5)
-    np.testing.assert_allclose(imgs[1], im.psf(phases[1], pupil), rtol=1e-6, atol=1e-12)
-    cropped = im.psf(phases, pupil, n_image=101)
+    np.testing.assert_allclose(imgs[1], focal_plane.psf(phases[1], pupil), rtol=1e-6, atol=1e-12)
+    cropped = focal_plane.psf(phases, pupil, n_image=101)
     assert cropped.shape == (3, 101, 101)
     np.testing.assert_array_equal(cropped, crop(imgs, 101))
 
@@ -212,12 +221,16 @@ def test_long_exposure_matches_mean_psf_for_arrays_and_iterables():
     pupil = make_annular_pupil(n, D / n, D, OBS)
     rng = np.random.default_rng(4)
     phases = rng.normal(size=(7, n, n))
-    mean = im.psf(phases, pupil).mean(axis=0)
-    np.testing.assert_allclose(im.long_exposure_image(phases, pupil, batch=3), mean, atol=1e-9)
+    mean = focal_plane.psf(phases, pupil).mean(axis=0)
+    np.testing.assert_allclose(
+        focal_plane.long_exposure_image(phases, pupil, batch=3), mean, atol=1e-9
+    )
     gen = (p for p in phases)
-    np.testing.assert_allclose(im.long_exposure_image(gen, pupil, batch=2), mean, atol=1e-9)
+    np.testing.assert_allclose(
+        focal_plane.long_exposure_image(gen, pupil, batch=2), mean, atol=1e-9
+    )
     with pytest.raises(ValueError):
-        im.long_exposure_image(iter([]), pupil)
+        focal_plane.long_exposure_image(iter([]), pupil)
 
 
 @pytest.mark.parametrize("method", ["fourier", "pixel"])
@@ -230,17 +243,17 @@ def test_encircled_energy_monotone_to_one(pupil220, method):
     keep = np.hypot(k[:, None], k[None, :]) <= 10
     modes = rng.normal(size=(n, n)) + 1j * rng.normal(size=(n, n))
     phase = np.fft.ifft2(np.where(keep, modes, 0)).real * n * 1.5
-    img = im.psf(phase, pupil)
-    scale = im.image_pixel_scale(WAVELENGTH, dx, img.shape[0])
+    img = focal_plane.psf(phase, pupil)
+    scale = focal_plane.image_pixel_scale(WAVELENGTH, dx, img.shape[0])
     half = img.shape[0] // 2
     radii = np.linspace(0.0, half, 80) * scale
-    ee = im.encircled_energy(img, scale, radii, method=method)
+    ee = focal_plane.encircled_energy(img, scale, radii, method=method)
     assert ee[0] == 0.0
     assert np.all(np.diff(ee) >= -1e-9)
     assert 0.995 < ee[-1] <= 1.0 + 1e-9  # only the corners beyond the inscribed circle remain
     if method == "pixel":  # beyond the corners every pixel is wholly inside
         corner = np.hypot(half + 0.5, half + 0.5) * scale
-        assert im.encircled_energy(img, scale, np.array([corner]), method="pixel")[0] == (
+        assert focal_plane.encircled_energy(img, scale, np.array([corner]), method="pixel")[0] == (
             pytest.approx(1.0, abs=1e-12)
         )
 
@@ -249,7 +262,7 @@ def test_pixel_method_exact_for_uniform_image():
     # a uniform image: EE is the disc area over the image area whatever the pixel grid
     img = np.ones((64, 64))
     radii = np.array([0.3, 1.0, 2.7, 10.25, 31.0])
-    ee = im.encircled_energy(img, 1.0, radii, method="pixel")
+    ee = focal_plane.encircled_energy(img, 1.0, radii, method="pixel")
     np.testing.assert_allclose(ee, np.pi * radii**2 / img.size, rtol=1e-12)
 
 
@@ -257,10 +270,10 @@ def test_methods_agree_on_a_well_sampled_image():
     n = 48
     pupil = make_annular_pupil(n, D / n, D, OBS)
     rng = np.random.default_rng(6)
-    img = im.long_exposure_image(kolmogorov_screens(pupil, n / 12, 100, rng), pupil, 4.0)
-    scale = im.image_pixel_scale(WAVELENGTH, D / n, img.shape[0])
-    t_f = im.theta50(img, scale, method="fourier")
-    t_p = im.theta50(img, scale, method="pixel")
+    img = focal_plane.long_exposure_image(kolmogorov_screens(pupil, n / 12, 100, rng), pupil, 4.0)
+    scale = focal_plane.image_pixel_scale(WAVELENGTH, D / n, img.shape[0])
+    t_f = focal_plane.theta50(img, scale, method="fourier")
+    t_p = focal_plane.theta50(img, scale, method="pixel")
     assert t_p / t_f == pytest.approx(1.0, abs=5e-3)
 
 
@@ -271,10 +284,10 @@ def test_kolmogorov_long_exposure_theta50():
     r0_px = n / d_over_r0
     pupil = make_annular_pupil(n, dx, D, OBS)
     phases = kolmogorov_screens(pupil, r0_px, count, np.random.default_rng(0))
-    img = im.long_exposure_image(phases, pupil)
-    t50 = im.theta50(img, im.image_pixel_scale(WAVELENGTH, dx, img.shape[0]))
-    ref = im.kolmogorov_theta50(WAVELENGTH, r0_px * dx, D, OBS)
+    img = focal_plane.long_exposure_image(phases, pupil)
+    t50 = focal_plane.theta50(img, focal_plane.image_pixel_scale(WAVELENGTH, dx, img.shape[0]))
+    ref = seeing_limited.kolmogorov_theta50(WAVELENGTH, r0_px * dx, D, OBS)
     # statistical scatter of 1000 screens is about 1 % (seeds 0, 1, 2: 0.999, 0.994, 1.010)
     assert t50 / ref == pytest.approx(1.0, abs=0.04)
     # and turbulence matters: the long exposure is far wider than the diffraction limit
-    assert t50 > 4 * im.kolmogorov_theta50(WAVELENGTH, np.inf, D, OBS)
+    assert t50 > 4 * seeing_limited.kolmogorov_theta50(WAVELENGTH, np.inf, D, OBS)

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from curvao import kernels
-from curvao.loop import strehl_on_axis
+from curvao.compute import kernels
+from curvao.control.loop import strehl_on_axis
 from paper_system import paper_system
 
 
@@ -45,7 +45,7 @@ def test_strehl_kernel_matches_numpy_and_falls_back_for_huge_phases():
 def test_compiled_sensor_equals_array_module_sensor(defocus):
     """The fused kernels and the NumPy/CuPy-style code give the same intensities, for
     ordinary and for diverged (1e6 rad) phases."""
-    from curvao.wfs import make_curvature_sensor
+    from curvao.wfs.curvature import make_curvature_sensor
 
     system = paper_system()
     g = system.geometry
@@ -77,7 +77,7 @@ def test_pupil_window_matches_screen_window_path():
     also across the screen's column edge."""
     import dataclasses
 
-    from curvao.simulate import turbulence_sequence
+    from curvao.pipeline.loop_runs import turbulence_sequence
 
     system = paper_system()
     slow_system = dataclasses.replace(system, screen=system.screen.astype(np.float64))
@@ -131,7 +131,7 @@ def test_split_planes_equals_the_two_products():
 def test_folded_split_is_the_full_split_bit_for_bit(n):
     """A transfer function of |f| is held exactly by its first n // 2 + 1 rows (even and
     odd grids, with the escape roll-off), and the folded split gives the same bits."""
-    from curvao.wfs import transfer_function
+    from curvao.wfs.fresnel import transfer_function
 
     rng = np.random.default_rng(8)
     h = transfer_function(n, 0.036, 0.7e-6, 3e5, taper_m=(0.5, 0.6))
@@ -181,7 +181,7 @@ def test_fused_field_equals_sincos_then_scatter():
 
 @pytest.mark.parametrize("rows", [1, 2, 3, 4, 5, 10])
 def test_mirror_phases_pads_rows_without_changing_them(rows):
-    from curvao.loop import mirror_phases
+    from curvao.control.loop import mirror_phases
 
     rng = np.random.default_rng(8)
     ppv = rng.normal(size=(80, 3001)).astype(np.float32)

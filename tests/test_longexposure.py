@@ -1,4 +1,4 @@
-"""Tests of curvao.longexposure: long-exposure images before the loop and their theta50.
+"""Tests of curvao.pipeline.longexposure: long-exposure images before the loop and their theta50.
 
 Measured here (configured seed), theta50 / theta50_reference (semi-analytic Kolmogorov):
 
@@ -11,7 +11,8 @@ Measured here (configured seed), theta50 / theta50_reference (semi-analytic Kolm
   with the seeing: at 1.0" r0(1.65 um) is only 2.6 pixels of 16 cm, and a pixelated screen
   scatters no light beyond half the 2" field (no power beyond its Nyquist frequency).
 * paper system (config/config.yaml, measured outside the tests): 0.926 / 0.969 / 0.964 at
-  0.2" / 0.829" / 1.4"; eight screens scatter by sd 0.15 (notes in src/curvao/longexposure.py).
+  0.2" / 0.829" / 1.4"; eight screens scatter by sd 0.15 (notes in
+  src/curvao/pipeline/longexposure.py).
 """
 
 from __future__ import annotations
@@ -22,19 +23,18 @@ import numpy as np
 import pytest
 import scipy.fft
 
-from curvao import imaging as im
 from curvao import store
 from curvao.config import load_config, sweep_axes
-from curvao.longexposure import (
+from curvao.optics import focal_plane
+from curvao.optics.pupil import make_annular_pupil
+from curvao.pipeline.longexposure import (
     _TiltMeter,
     exposure_offsets,
     image_grid_size,
-    load_system,
     make_longexposure_dataset,
     recentre,
-    require,
 )
-from curvao.pupil import make_annular_pupil
+from curvao.store.schema import load_system, require
 from curvao.system import System, make_system_dataset
 from curvao.units import ARCSEC
 
@@ -89,9 +89,9 @@ def test_recentre_equals_removing_the_tilt_from_the_phases():
     x = (np.arange(n) - n // 2) * dx
     slope = (0.7, -0.45)  # d phase / dx, d phase / dy [rad/m]
     tilt = slope[0] * x[None, :] + slope[1] * x[:, None]
-    img0 = im.long_exposure_image(base, pupil)
-    img1 = im.long_exposure_image(base + tilt, pupil)
-    scale = im.image_pixel_scale(lam, dx, img0.shape[0])
+    img0 = focal_plane.long_exposure_image(base, pupil)
+    img1 = focal_plane.long_exposure_image(base + tilt, pupil)
+    scale = focal_plane.image_pixel_scale(lam, dx, img0.shape[0])
     # imaging convention: a phase rising along +x moves the image by lam / (2 pi) dphi/dx
     shift_px = tuple(lam / (2 * np.pi) * np.array(slope) / scale)
     assert np.abs(img1 - img0).max() > 0.1 * img0.max()  # the tilt does move the image
@@ -145,7 +145,7 @@ def test_theta50_grows_with_seeing_and_follows_kolmogorov(longexp):
     # method: it must agree with the exact Fourier value to well under a pixel
     img = longexp["image"].isel(seeing=-1).values.astype(float)
     scale = longexp.attrs["pixel_scale_arcsec"] * ARCSEC
-    t_pix = im.theta50(img, scale, method="pixel") / ARCSEC
+    t_pix = focal_plane.theta50(img, scale, method="pixel") / ARCSEC
     assert t_pix == pytest.approx(t50[-1], rel=0.01)
 
 

@@ -7,10 +7,10 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from curvao.bank import make_bank_entry
-from curvao.imaging import psf
-from curvao.loop import run_closed_loop, run_closed_loops, strehl_on_axis, variance
-from curvao.simulate import run_loop, run_loops
+from curvao.control.bank import make_bank_entry
+from curvao.control.loop import run_closed_loop, run_closed_loops, strehl_on_axis, variance
+from curvao.optics.focal_plane import psf
+from curvao.pipeline.loop_runs import run_loop, run_loops
 from paper_system import paper_config, paper_system
 
 

@@ -15,10 +15,10 @@ import numpy as np
 import pytest
 import xarray as xr
 
-from curvao import magnitude_scan as M
-from curvao import scenarios as S
 from curvao.config import ConfigError, load_config, validate_config
-from curvao.figures_adaptive import plot_magnitude_scan
+from curvao.pipeline import magnitude_scan as M
+from curvao.pipeline import scenarios, section4, section4_tasks
+from curvao.plots.adaptive_figures import plot_magnitude_scan
 from curvao.store import open_store, provenance, write_store
 from paper_system import write_system_and_bank
 from test_scenarios import synthetic_fits
@@ -71,7 +71,7 @@ def test_scan_needs_photon_noise_and_may_be_off(cfg):
 
 def test_scan_runs_are_the_scenario_at_each_magnitude_and_zero_point(cfg):
     runs = M.scan_scenarios(cfg)
-    (faint, *_) = (s for s in S.expand_scenarios(cfg) if s.base == "faint")
+    (faint, *_) = (s for s in scenarios.expand_scenarios(cfg) if s.base == "faint")
     scan = cfg["magnitude_scan"]
     assert [(s.zero_point_per, s.magnitude) for s in runs] == [
         (z, float(m)) for z in scan["zero_points"] for m in scan["magnitudes"]
@@ -88,7 +88,7 @@ def test_photon_budget_is_table_1_arithmetic():
     paper = load_config(REPO / "config" / "config.yaml")
     n = sum(paper["wfs"]["rings"])  # 80 sub-apertures, one actuator each
     sys4 = System(
-        cfg=S.adaptive_config(paper), pupil=np.ones((2, 2), bool),
+        cfg=section4.adaptive_config(paper), pupil=np.ones((2, 2), bool),
         influence_pupil=np.zeros((n, 4), np.float32), screen=np.zeros((2, 2), np.float32),
     )  # fmt: skip
     r_out, r_in = 7.9 / 2, float(paper["telescope"]["obstruction_m"]) / 2
@@ -148,7 +148,8 @@ def test_scan_store(cfg, scan_store):
     )
     np.testing.assert_allclose(ds.strehl_final_spread, final.std("realization", ddof=1), rtol=1e-9)
     # the photon coordinate is the loop's own budget; fainter: fewer photons
-    system = S._context(str(scan_store / "system.zarr"), str(scan_store / "bank.zarr"), cfg).system
+    paths = (str(scan_store / "system.zarr"), str(scan_store / "bank.zarr"))
+    system = section4_tasks.section4_inputs(*paths, cfg).system
     for z, m in [(z, m) for z in scan["zero_points"] for m in scan["magnitudes"]]:
         expected = M.photons_per_subaperture(system, m, z)[0]
         assert float(ds.photons_per_subaperture.sel(zero_point=z, magnitude=m)) == expected
@@ -158,12 +159,12 @@ def test_scan_store(cfg, scan_store):
     run = ds.sel(zero_point="aperture", magnitude=15.0).isel(realization=1)
     assert str(run.run.values) == "faint_scan_aperture_m15"
     (sc,) = (s for s in M.scan_scenarios(cfg) if s.name == str(run.run.values))
-    plan = S.ScenarioPlan(
+    plan = scenarios.ScenarioPlan(
         float(ds.gain), float(ds.gain_seeing), float(run.initial_defocus),
         float(run.initial_defocus_eq4), float(run.initial_theta50),
     )  # fmt: skip
     args = (str(scan_store / "system.zarr"), str(scan_store / "bank.zarr"), cfg, sc)
-    *_, out, _ = S.scenario_task(*args, "adjusted", plan, 1.2, 1)
+    *_, out, _ = section4_tasks.scenario_task(*args, "adjusted", plan, 1.2, 1)
     np.testing.assert_array_equal(out["strehl_running"], run.strehl_running.sel(mode="adjusted"))
     np.testing.assert_array_equal(out["defocus"], run.defocus.sel(mode="adjusted"))
     assert ds.attrs["stage"] == "magnitude_scan" and ds.attrs["k3"] == 1.2

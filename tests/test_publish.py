@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 import yaml
 
-from curvao import publish
-from curvao.replay import replay_sweep, verify
-from curvao.store import write_store
+from curvao.release import publish
+from curvao.release.replay import replay_k3, replay_sweep, verify
+from curvao.store import open_store, write_store
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -102,7 +102,7 @@ def test_restore_makes_each_store_newer_than_the_ones_before(tmp_path):
 def test_replay_reproduces_published_loops_and_catches_an_altered_value(kept_run, tmp_path):
     _, dest = kept_run
     from curvao.config import load_config
-    from curvao.sweep_store import merge_parts
+    from curvao.pipeline.sweep_store import merge_parts
 
     cfg = load_config(REPO / "config" / "config.yaml", dest / "config.yaml")
     parts = [dest / "parts" / Path(t).relative_to("results") for t in publish.part_targets(cfg)]
@@ -139,3 +139,27 @@ def test_replay_reproduces_published_loops_and_catches_an_altered_value(kept_run
     )
     with pytest.raises(AssertionError, match="relative"):
         verify(third, exact=False)
+
+
+@pytest.mark.slow
+def test_replay_of_a_k3_loop_is_exact_and_catches_an_altered_value(kept_run, tmp_path):
+    _, dest = kept_run
+    run_dir = tmp_path / "published"
+    run_dir.mkdir()
+    for name in ("config.yaml", "fftw-wisdom.json"):
+        shutil.copy2(dest / name, run_dir / name)
+    shutil.copytree(dest / "k3.zarr", run_dir / "k3.zarr")
+    loops, _ = replay_k3(run_dir, seed=5)
+    assert len(loops) == 1 and len(loops[0].replayed["strehl"]) > 0
+    assert "bit for bit" in verify(loops, exact=True)
+    # one value of the published series altered by one part in 10^6: the replay fails
+    lp = loops[0]
+    k3 = open_store(run_dir / "k3.zarr").load()
+    a = list(k3["realization"].values).index(lp.realization)
+    i = int(np.argmin(np.abs(k3["seeing"].values - lp.seeing)))
+    k3["mirror_variance"].values[a, i, -1] *= 1 + 1e-6
+    write_store(k3, tmp_path / "altered.zarr")
+    again, _ = replay_k3(run_dir, seed=5, k3=tmp_path / "altered.zarr")
+    with pytest.raises(AssertionError, match=r"(?s)1 of 1 replayed loops differ.*k3 loop"):
+        verify(again, exact=True)
+    verify(again, exact=False)

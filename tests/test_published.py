@@ -2,9 +2,10 @@
 
 A few loops of the published sweep, picked at random among the cheapest Fresnel grid on
 every run, are recomputed from the published configuration and compared with the
-published values: bit for bit where the code (package tree), the kind of CPU and the FFT
-plans are those of the run, else within :data:`curvao.replay.CROSS_MACHINE_RTOL`. The test
-is skipped until the run directory holds its sweep store.
+published values, and so is one loop of the published k3 stage: bit for bit where the code (package
+tree), the kind of CPU and the FFT
+plans are those of the run, else within :data:`curvao.release.replay.CROSS_MACHINE_RTOL`. The test
+is skipped until the run directory holds the store it replays.
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from curvao.replay import replay_sweep, verify
+from curvao.release.replay import replay_k3, replay_sweep, verify
 
 RUN = Path(__file__).resolve().parents[1] / "published" / "paper"
 
@@ -23,4 +24,12 @@ def test_published_sweep_replays():
     if not (RUN / "sweep.zarr").exists():
         pytest.skip(f"no published sweep yet ({RUN / 'sweep.zarr'}; see docs/publishing.md)")
     loops, exact = replay_sweep(RUN, tasks=2, gains_per_task=4)
+    print(verify(loops, exact))
+
+
+@pytest.mark.slow
+def test_published_k3_loop_replays():
+    if not (RUN / "k3.zarr").exists():
+        pytest.skip(f"no published k3 stage yet ({RUN / 'k3.zarr'}; see docs/publishing.md)")
+    loops, exact = replay_k3(RUN)
     print(verify(loops, exact))

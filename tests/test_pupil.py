@@ -20,7 +20,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from curvao import pupil
+from curvao.optics import pupil
 
 D = 7.9  # Table 1: telescope diameter [m]
 OBS = 1.0  # Table 1: central obstruction [m]

@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 import xarray as xr
 
-from curvao import realizations as rz
 from curvao.config import load_config, stage_hash
-from curvao.sweep import finalize, run_sweep
-from curvao.sweep_store import merge_parts, part_hash, store_hash
+from curvao.pipeline import realizations as rz
+from curvao.pipeline.sweep import run_sweep
+from curvao.pipeline.sweep_store import finalize, merge_parts, part_hash, store_hash
 from curvao.system import for_realization, make_system_dataset, sec3_screen
 from paper_system import write_system_and_bank
 
@@ -205,7 +205,7 @@ def test_parts_and_a_legacy_realisation_zero_part_merge_to_the_whole(sweep_runs,
 
 def test_for_realization_swaps_only_the_screen(sweep_runs):
     cfg, root, _, _ = sweep_runs
-    from curvao.longexposure import load_system
+    from curvao.store.schema import load_system
 
     system = load_system(root / "system.zarr", cfg)
     assert for_realization(system, 0) is system

@@ -18,11 +18,11 @@ import numpy as np
 import pytest
 import xarray as xr
 
-from curvao import scenarios as S
-from curvao.adaptive import eq5_abscissa
-from curvao.config import ConfigError, defocus_values, load_config, sweep_axes
-from curvao.seeing import SeeingFileError
-from curvao.simulate import turbulence_sequence
+from curvao.atmosphere.seeing_files import SeeingFileError
+from curvao.config import ConfigError, defocus_values, load_config, section4_checks, sweep_axes
+from curvao.control.defocus_control import eq5_abscissa
+from curvao.pipeline import k3_calibration, realizations, scenarios, section4, section4_tasks
+from curvao.pipeline.loop_runs import turbulence_sequence
 from curvao.store import open_store, provenance, write_store
 from curvao.units import ARCSEC, seeing_to_r0
 from paper_system import write_system_and_bank
@@ -72,29 +72,29 @@ def test_k3_fit_recovers_the_eq5_slope_of_synthetic_points():
     # variances for which Eq. 5 with k3 = 1.2 gives exactly l0: sigma^(6/5) = l0 / (k3 c)
     c = lam * ratio**2 * np.sqrt(n_sub)
     var = (l0 / (1.2 * c)) ** (5 / 3)
-    k3, err, x = S.fit_k3(var, l0, lam, ratio, n_sub)
+    k3, err, x = k3_calibration.fit_k3(var, l0, lam, ratio, n_sub)
     assert k3 == pytest.approx(1.2, rel=1e-12)
     assert err == pytest.approx(0.0, abs=1e-12)
     np.testing.assert_allclose(x, l0 / 1.2, rtol=1e-12)
     # noisy l0 (0.05 m): the slope comes back within its standard error's reach, and the
     # error is the residual scatter over sqrt(sum x^2)
     noisy = l0 + np.random.default_rng(1).normal(0, 0.05, l0.size)
-    k3n, errn, x = S.fit_k3(var, noisy, lam, ratio, n_sub)
+    k3n, errn, x = k3_calibration.fit_k3(var, noisy, lam, ratio, n_sub)
     assert abs(k3n - 1.2) < 4 * errn
     assert errn == pytest.approx(0.05 / np.sqrt(np.sum(x**2)), rel=0.5)
     # a NaN point is left out
-    k3m, _, _ = S.fit_k3(np.r_[var, 1.0], np.r_[l0, np.nan], lam, ratio, n_sub)
+    k3m, _, _ = k3_calibration.fit_k3(np.r_[var, 1.0], np.r_[l0, np.nan], lam, ratio, n_sub)
     assert k3m == pytest.approx(1.2, rel=1e-12)
 
 
 def test_variance_estimates_are_the_controllers_estimates():
     var = np.random.default_rng(0).uniform(1, 2, 500)
-    real = S.variance_estimates(var, 300, 100)
+    real = k3_calibration.variance_estimates(var, 300, 100)
     assert real.size == 200  # the paper's 200 "realisations" of one loop
     direct = [var[t - 100 : t].mean() for t in range(300, 500)]
     np.testing.assert_allclose(real, direct, rtol=1e-12)
     with pytest.raises(ValueError):
-        S.variance_estimates(var, 50, 100)
+        k3_calibration.variance_estimates(var, 50, 100)
 
 
 def test_k3_dataset_from_synthetic_series(cfg):
@@ -116,14 +116,14 @@ def test_k3_dataset_from_synthetic_series(cfg):
     }
     # one finite point is not enough for a fit
     with pytest.raises(ValueError, match="at least 2"):
-        S.make_k3_dataset(fits, series, cfg)
+        k3_calibration.make_k3_dataset(fits, series, cfg)
     with pytest.raises(ValueError, match="realisation 5"):
-        S.make_k3_dataset(fits, {(5, s0): series[(0, s0)]}, cfg)
+        k3_calibration.make_k3_dataset(fits, {(5, s0): series[(0, s0)]}, cfg)
     fits2 = synthetic_fits(cfg, l0=[0.5, 1.0])
     var2 = (1.0 / (1.3 * c)) ** (5 / 3)
     for r in range(n_real):  # realisation r: variance var2 (1 + r / 10) at the second seeing
         series[(r, s1)] = {"mirror_variance": np.full(n, var2 * (1 + r / 10)), "strehl": np.ones(n)}
-    ds = S.make_k3_dataset(fits2, series, cfg)
+    ds = k3_calibration.make_k3_dataset(fits2, series, cfg)
     assert float(ds.k3) == pytest.approx(1.3, rel=0.05)
     assert float(ds.k3_realization[0]) == pytest.approx(1.3, rel=0.01)
     assert ds.attrs["fit_points"] == 2
@@ -147,9 +147,9 @@ def test_k3_dataset_from_synthetic_series(cfg):
 
 def test_seeing_turbulence_rescales_the_same_window(cfg, stores):
     _, system = stores
-    sys4 = S.adaptive_system(system, cfg)
+    sys4 = section4.adaptive_system(system, cfg)
     seeing_it = np.r_[np.full(10, 0.5), np.full(10, 1.2)]
-    phase = S.seeing_turbulence(sys4, seeing_it)
+    phase = section4.seeing_turbulence(sys4, seeing_it)
     ref = turbulence_sequence(sys4, 0.5)  # constant seeing, the Sec. 3 code path
     for t in (0, 9):
         np.testing.assert_allclose(phase(t), ref(t), rtol=1e-6, atol=1e-6)
@@ -164,10 +164,10 @@ def test_seeing_turbulence_rescales_the_same_window(cfg, stores):
 
 
 def test_adaptive_screen_is_its_own_seeded_screen(cfg, stores):
-    from curvao.turbulence import make_phase_screen
+    from curvao.atmosphere.phase_screens import make_phase_screen
 
     _, system = stores
-    a, b = S.adaptive_screen(cfg), S.adaptive_screen(cfg, 0)
+    a, b = section4.adaptive_screen(cfg), section4.adaptive_screen(cfg, 0)
     assert a.shape == tuple(cfg["adaptive"]["screen_pixels"]) and a.dtype == np.float32
     np.testing.assert_array_equal(a, b)
     # realisation 0: the generator of rng([seed, 1]) itself; realisation 1: rng([seed, 1, 1])
@@ -176,13 +176,14 @@ def test_adaptive_screen_is_its_own_seeded_screen(cfg, stores):
         direct = make_phase_screen(
             a.shape, np.random.default_rng(key), subharmonics=atm["subharmonics"]
         ).astype(np.float32)
-        np.testing.assert_array_equal(S.adaptive_screen(cfg, r), direct)
-    assert not np.allclose(a, S.adaptive_screen(cfg, 1))
-    other = S.adaptive_screen({**cfg, "seed": cfg["seed"] + 1})
+        np.testing.assert_array_equal(section4.adaptive_screen(cfg, r), direct)
+    assert not np.allclose(a, section4.adaptive_screen(cfg, 1))
+    other = section4.adaptive_screen({**cfg, "seed": cfg["seed"] + 1})
     assert not np.allclose(a, other)
-    assert S.adaptive_system(system, cfg).screen.shape == a.shape
+    assert section4.adaptive_system(system, cfg).screen.shape == a.shape
     np.testing.assert_array_equal(
-        S.adaptive_system(system, cfg, realization=1).screen, S.adaptive_screen(cfg, 1)
+        section4.adaptive_system(system, cfg, realization=1).screen,
+        section4.adaptive_screen(cfg, 1),
     )
     assert system.screen.shape == tuple(cfg["atmosphere"]["screen_pixels"])  # untouched
 
@@ -190,17 +191,17 @@ def test_adaptive_screen_is_its_own_seeded_screen(cfg, stores):
 def test_noise_keys_of_realisation_0_are_the_single_run_keys():
     import zlib
 
-    assert S._k3_seed(7, 0.4, 0.5, 0.3).entropy == [7, 4, 400, 500, 300]
-    assert S._k3_seed(7, 0.4, 0.5, 0.3, 2).entropy == [7, 4, 400, 500, 300, 2]
+    assert realizations.k3_loop_seed(7, 0.4, 0.5, 0.3).entropy == [7, 4, 400, 500, 300]
+    assert realizations.k3_loop_seed(7, 0.4, 0.5, 0.3, 2).entropy == [7, 4, 400, 500, 300, 2]
     crc = [zlib.crc32(b"faint_m5"), zlib.crc32(b"held")]
-    assert S._scenario_seed(7, "faint_m5", "held").entropy == [7, 3, *crc]
-    assert S._scenario_seed(7, "faint_m5", "held", 1).entropy == [7, 3, *crc, 1]
+    assert realizations.scenario_seed(7, "faint_m5", "held").entropy == [7, 3, *crc]
+    assert realizations.scenario_seed(7, "faint_m5", "held", 1).entropy == [7, 3, *crc, 1]
 
 
 def test_required_screen_columns_of_the_paper_run():
     paper = load_config(REPO / "config" / "config.yaml")
     # 13999 frames x 2 m/s / (200 Hz x 7.9/220 m) = 3898.45 px, + 237 px window + 1
-    assert S.required_screen_columns(paper, 14000) == 3898 + 237 + 1
+    assert section4_checks.required_screen_columns(paper, 14000) == 3898 + 237 + 1
     assert paper["adaptive"]["screen_pixels"][1] >= 4136
 
 
@@ -209,7 +210,7 @@ def test_required_screen_columns_of_the_paper_run():
 
 
 def test_scenarios_expand_per_magnitude_with_the_initial_step(cfg):
-    runs = S.expand_scenarios(cfg)
+    runs = scenarios.expand_scenarios(cfg)
     names = [r.name for r in runs]
     assert names == ["rising", "random", "faint_m5", "faint_m11", "faint_aperture"]
     rising, random, faint5, faint11, aperture = runs
@@ -234,17 +235,17 @@ def test_file_scenario_reads_and_maps_the_recording(cfg, tmp_path):
         "sequence": "file", "path": str(path), "format": "auto", "mode": "index",
         "steps": 4, "initial_seeing_arcsec": None, "magnitudes": [5.0], "figure": None,
     }  # fmt: skip
-    steps, (t, s) = S.scenario_steps(spec, cfg, "rec")
+    steps, (t, s) = scenarios.scenario_steps(spec, cfg, "rec")
     np.testing.assert_allclose(s, 0.3 + 0.1 * np.arange(5))
     np.testing.assert_allclose(steps, [0.3, 0.4, 0.5, 0.6])
     np.testing.assert_allclose(t, np.arange(5) * 120.0)
     c = copy.deepcopy(cfg)
     c["adaptive"]["scenarios"] = {"rec": {**spec, "initial_seeing_arcsec": 0.2}}
-    (run,) = S.expand_scenarios(c)
+    (run,) = scenarios.expand_scenarios(c)
     assert run.steps[0] == 0.2 and run.recording is not None and len(run.recording[0]) == 5
     path.write_text("2009 10 31 23 00 00 0.4\n2009 10 31 23 02 00 -0.1\n")
     with pytest.raises(SeeingFileError, match=r"dimm\.dat, line 2"):
-        S.scenario_steps(spec, cfg, "rec")
+        scenarios.scenario_steps(spec, cfg, "rec")
 
 
 @pytest.mark.parametrize(
@@ -263,30 +264,30 @@ def test_cross_checks_name_the_key(cfg, change, message):
     c = copy.deepcopy(cfg)
     change(c["adaptive"])
     with pytest.raises(ConfigError, match=message):
-        S.check_adaptive_config(c)
+        section4_checks.check_adaptive_config(c)
 
 
 def test_gain_is_g0_at_the_sweep_seeing_closest_to_the_mean(cfg):
     fits = synthetic_fits(cfg, g0=[0.3, 0.6])  # seeing 0.4 and 1.0
-    assert S.scenario_gain(fits, 0.65) == (0.3, 0.4)
-    assert S.scenario_gain(fits, 0.75) == (0.6, 1.0)
+    assert scenarios.scenario_gain(fits, 0.65) == (0.3, 0.4)
+    assert scenarios.scenario_gain(fits, 0.75) == (0.6, 1.0)
     fits = synthetic_fits(cfg, g0=[0.3, np.nan])
-    assert S.scenario_gain(fits, 0.9) == (0.3, 0.4)
+    assert scenarios.scenario_gain(fits, 0.9) == (0.3, 0.4)
 
 
 def test_initial_defocus_is_eq4_of_the_long_exposure_snapped(cfg, stores):
     _, system = stores
-    sys4 = S.adaptive_system(system, cfg)
+    sys4 = section4.adaptive_system(system, cfg)
     bank = [0.5, 1.0, 1.5]
-    snapped, raw, theta = S.initial_defocus(sys4, 1.0, 0.7, bank, (0.1, 3.0))
+    snapped, raw, theta = scenarios.initial_defocus(sys4, 1.0, 0.7, bank, (0.1, 3.0))
     d = 7.9
     by_hand = 0.7 * (1.65 / 0.7) ** 0.2 * (60 * d) ** 2 * np.sqrt(12) / d * theta * ARCSEC
     assert raw == pytest.approx(by_hand, rel=1e-9)
     assert snapped == bank[int(np.argmin(np.abs(np.array(bank) - raw)))]
     # the long-exposure image widens with the seeing
-    _, raw2, theta2 = S.initial_defocus(sys4, 1.6, 0.7, bank, (0.1, 3.0))
+    _, raw2, theta2 = scenarios.initial_defocus(sys4, 1.6, 0.7, bank, (0.1, 3.0))
     assert theta2 > theta and raw2 > raw
-    assert S.initial_defocus(sys4, 1.0, 0.7, bank, (0.1, 0.6))[0] == 0.5
+    assert scenarios.initial_defocus(sys4, 1.0, 0.7, bank, (0.1, 0.6))[0] == 0.5
 
 
 # ---------------------------------------------------------------------------------------
@@ -298,12 +299,12 @@ def stage_stores(cfg, stores):
     root, _ = stores
     assert cfg["realizations"]["k3"] == cfg["realizations"]["adaptive"] == 2
     reports: list[str] = []
-    k3 = S.run_k3_stage(
+    k3 = section4_tasks.run_k3_stage(
         root / "system.zarr", root / "bank.zarr", root / "fits.zarr", cfg, report=reports.append
     )
     k3.attrs.update(provenance(cfg, "k3"))
     write_store(k3, root / "k3.zarr")
-    ad = S.run_adaptive_stage(
+    ad = section4_tasks.run_adaptive_stage(
         root / "system.zarr", root / "bank.zarr", root / "fits.zarr", root / "k3.zarr", cfg,
         report=reports.append,
     )  # fmt: skip
@@ -321,14 +322,16 @@ def test_stages_log_their_cost_before_the_loops(cfg, stage_stores):
     grids = fresnel_grids(cfg)
     n_k3 = cfg["adaptive"]["k3"]["iterations"]
     # k3: 2 seeing x 2 realisations at l0 = 0.5 and 1.0 m of the synthetic fits
-    expected = S.describe_loops(cfg, [(0.5, n_k3), (1.0, n_k3)] * 2)
+    expected = section4_tasks.describe_loops(cfg, [(0.5, n_k3), (1.0, n_k3)] * 2)
     assert lines[0].startswith("k3: 2 seeing values x 2 realisations: " + expected)
     assert expected == (
         f"4 loops, {4 * n_k3 / 1e6:.3g} M iterations; by Fresnel grid "
         f"{grids[0.5]} px: {4 * n_k3 / 1e6:.3g} M"
     )
     assert grids[0.5] == grids[1.0] == 128  # the test system's fixed grid
-    assert S.describe_loops(cfg, [(0.75, 10)]).endswith("0 px: 1e-05 M")  # not in the bank
+    assert section4_tasks.describe_loops(cfg, [(0.75, 10)]).endswith(
+        "0 px: 1e-05 M"
+    )  # not in the bank
     cost = next(i for i, line in enumerate(lines) if line.startswith("5 scenario runs x 2 modes"))
     first_run = next(i for i, line in enumerate(lines) if "final average Strehl" in line)
     assert "20 loops, 0.0024 M iterations" in lines[cost] and cost < first_run
@@ -382,13 +385,13 @@ def test_realisation_0_is_the_single_realisation_run(cfg, stores, stage_stores):
     root, _ = stores
     paths = [root / f"{n}.zarr" for n in ("system", "bank", "fits")]
     single = one_realization(cfg, ("rising", "random"))
-    k3_one = S.run_k3_stage(*paths, single)
+    k3_one = section4_tasks.run_k3_stage(*paths, single)
     k3_two = open_store(stage_stores / "k3.zarr").load()
     assert k3_one.sizes["realization"] == 1
     for name in ("mirror_variance", "strehl", "variance_estimates", "variance_mean"):
         np.testing.assert_array_equal(k3_one[name][0].values, k3_two[name][0].values)
     # the scenario runs, with the same k3 (the adjusted runs read it from k3.zarr)
-    ad_one = S.run_adaptive_stage(*paths, stage_stores / "k3.zarr", single)
+    ad_one = section4_tasks.run_adaptive_stage(*paths, stage_stores / "k3.zarr", single)
     ad_two = open_store(stage_stores / "adaptive.zarr").load()
     assert ad_one.sizes["realization"] == 1
     for name in ("rising", "random"):
@@ -454,27 +457,27 @@ def test_adjusted_and_held_runs_follow_the_schedule(cfg, stage_stores):
 def test_scenario_runs_are_deterministic_and_worker_independent(cfg, stores, stage_stores):
     root, _ = stores
     ref = open_store(stage_stores / "k3.zarr").load()
-    again = S.run_k3_stage(
+    again = section4_tasks.run_k3_stage(
         root / "system.zarr", root / "bank.zarr", root / "fits.zarr", cfg, n_workers=2
     )
     np.testing.assert_array_equal(again.mirror_variance.values, ref.mirror_variance.values)
-    ctx = S._context(str(root / "system.zarr"), str(root / "bank.zarr"), cfg)
-    (sc, *_) = S.expand_scenarios(cfg)
-    plan = S.ScenarioPlan(0.3, 0.4, 0.5, 0.45, 0.4)
-    a = S.run_scenario(ctx.system, sc, "adjusted", plan, 1.2, ctx.make, ctx.bank_defocus)
-    b = S.run_scenario(ctx.system, sc, "adjusted", plan, 1.2, ctx.make, ctx.bank_defocus)
+    ctx = section4_tasks.section4_inputs(str(root / "system.zarr"), str(root / "bank.zarr"), cfg)
+    (sc, *_) = scenarios.expand_scenarios(cfg)
+    plan = scenarios.ScenarioPlan(0.3, 0.4, 0.5, 0.45, 0.4)
+    a = scenarios.run_scenario(ctx.system, sc, "adjusted", plan, 1.2, ctx.make, ctx.bank_defocus)
+    b = scenarios.run_scenario(ctx.system, sc, "adjusted", plan, 1.2, ctx.make, ctx.bank_defocus)
     np.testing.assert_array_equal(a["strehl"], b["strehl"])
     np.testing.assert_array_equal(a["defocus"], b["defocus"])
     # the task of realisation 1 on its own is the stored one, whatever ran before it
     ad = open_store(stage_stores / "adaptive.zarr").load()
-    sc = next(s for s in S.expand_scenarios(cfg) if s.name == "random")
+    sc = next(s for s in scenarios.expand_scenarios(cfg) if s.name == "random")
     run = ad.sel(scenario="random").isel(realization=1)
-    plan = S.ScenarioPlan(
+    plan = scenarios.ScenarioPlan(
         float(run.gain), float(run.gain_seeing), float(run.initial_defocus),
         float(run.initial_defocus_eq4), float(run.initial_theta50),
     )  # fmt: skip
     args = (str(root / "system.zarr"), str(root / "bank.zarr"), cfg, sc, "held", plan)
-    r, name, mode, out, _ = S.scenario_task(*args, float(ad.attrs["k3"]), 1)
+    r, name, mode, out, _ = section4_tasks.scenario_task(*args, float(ad.attrs["k3"]), 1)
     assert (r, name, mode) == (1, "random", "held")
     np.testing.assert_array_equal(out["strehl"], run.strehl.sel(mode="held").values)
 
@@ -488,7 +491,7 @@ def test_snakemake_plans_the_sec4_targets(tmp_path):
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120, check=False)
     out = proc.stdout + proc.stderr
     assert proc.returncode == 0, out
-    for rule in ("k3", "adaptive", "fig3", "fig6", "fits", "sweep", "magnitude_scan"):
+    for rule in ("k3", "adaptive", "section4_figure", "fits", "sweep", "magnitude_scan"):
         assert f"rule {rule}:" in out or f"\n{rule} " in out, (rule, out)
     bad = tmp_path / "bad.yaml"
     bad.write_text("adaptive:\n  controller: {window: 40}\n")
@@ -500,13 +503,14 @@ def test_snakemake_plans_the_sec4_targets(tmp_path):
 
 def test_per_scenario_zero_point_convention(cfg, stores, stage_stores):
     """A scenario may use YAO's per-aperture zero point: 1/area of Table 1's photons."""
-    from curvao.simulate import photon_noise
+    from curvao.wfs.photons import photon_noise
 
     _, system = stores
     table = photon_noise(system, 11.0)
-    yao = photon_noise(S.with_zero_point(system, "aperture"), 11.0)
+    yao = photon_noise(system, 11.0, "aperture")
     assert yao.star_photons == pytest.approx(table.star_photons / system.pupil_area)
-    assert S.with_zero_point(system, None) is system
+    assert yao.sky_photons == pytest.approx(table.sky_photons / system.pupil_area)
+    assert photon_noise(system, 11.0, None) == table == photon_noise(system, 11.0, "m2")
     ds = open_store(stage_stores / "adaptive.zarr").load()
     conv = dict(zip(ds["scenario"].values, ds["zero_point_per"].values, strict=True))
     assert conv["faint_aperture"] == "aperture" and conv["faint_m11"] == "m2"

@@ -22,16 +22,11 @@ import dask
 import distributed  # noqa: F401  (its configuration defaults, before any dask.config.set)
 import pytest
 
-from curvao.cluster import DASK_TLS, dask_env_name, make_client, scheduler_settings
-from curvao.config import (
-    STAGE_SECTIONS,
-    ConfigError,
-    load_config,
-    stage_hash,
-    validate_config,
-)
-from curvao.scenarios import _run_tasks, run_k3_stage
-from curvao.sweep import run_sweep
+from curvao.config import STAGE_SECTIONS, ConfigError, load_config, stage_hash, validate_config
+from curvao.pipeline.cluster import DASK_TLS, dask_env_name, make_client, scheduler_settings
+from curvao.pipeline.section4_tasks import run_k3_stage
+from curvao.pipeline.sweep import run_sweep
+from curvao.pipeline.tasks import TaskRunner
 from dask_processes import assert_matches_local_run, make_certificates, running_cluster
 from paper_system import write_system_and_bank
 
@@ -176,7 +171,7 @@ def test_plain_tcp_beyond_loopback_warns(address, warns, monkeypatch, caplog):
 
     made = []
     monkeypatch.setattr(dask.distributed, "Client", lambda *a, **k: made.append((a, k)))
-    with caplog.at_level(logging.WARNING, logger="curvao.cluster"):
+    with caplog.at_level(logging.WARNING, logger="curvao.pipeline.cluster"):
         make_client(1, address)
     assert made == [((address,), {"security": None, "timeout": 60})]
     warned = [r.getMessage() for r in caplog.records if r.levelno == logging.WARNING]
@@ -218,11 +213,11 @@ def test_sweep_over_tls_matches_a_local_run(tls_cluster, tmp_path, caplog):
     work = tmp_path / "tls_work.zarr"
     system, bank = root / "system.zarr", root / "bank.zarr"
     lines: list[str] = []
-    with caplog.at_level(logging.WARNING, logger="curvao.cluster"):
+    with caplog.at_level(logging.WARNING, logger="curvao.pipeline.cluster"):
         done = run_sweep(system, bank, remote, work, report=lines.append)
     assert done.all(), tls_cluster.log_tail()
     assert "2 workers of the cluster at tls://" in lines[0]
-    assert not [r for r in caplog.records if r.name == "curvao.cluster"]
+    assert not [r for r in caplog.records if r.name == "curvao.pipeline.cluster"]
     assert_matches_local_run(root, cfg, remote, work, tmp_path, n_workers=1)
 
 
@@ -256,7 +251,8 @@ def test_sec4_tasks_reach_the_tls_cluster_with_dask_environment_settings(tls_clu
         scheduler = scheduler_settings(cfg)
         assert scheduler[1] is not None and scheduler[1].tls_client_cert == str(certs.cert)
         lines: list[str] = []
-        out = _run_tasks(divmod, [(7, 2), (9, 4)], 1, scheduler, lines.append, str)
+        with TaskRunner(1, scheduler) as runner:
+            out = runner.map(divmod, [(7, 2), (9, 4)], lines.append, str)
     assert out == [(3, 1), (2, 1)]
     assert len(lines) == 2
 

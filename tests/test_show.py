@@ -1,4 +1,4 @@
-"""``curvao show`` and curvao.show.summarize on synthetic stores written with write_store."""
+"""``curvao show`` and curvao.store.show.summarize on synthetic stores written with write_store."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ import xarray as xr
 from curvao import store
 from curvao.cli import main
 from curvao.config import load_config
-from curvao.show import format_variable, summarize
+from curvao.store.show import format_variable, summarize
 from test_figures import synthetic_fits, synthetic_sweep
 
 REPO = Path(__file__).resolve().parents[1]

@@ -21,10 +21,9 @@ import pytest
 import xarray as xr
 
 from curvao.config import config_hash, load_config, sweep_axes
-from curvao.realizations import count as realization_count
+from curvao.pipeline.realizations import count as realization_count
+from curvao.pipeline.sweep_store import merge_parts, part_labels, store_hash
 from curvao.store import CHECKSUMS_ATTR
-from curvao.sweep import merge_parts, part_labels
-from curvao.sweep_store import store_hash
 
 REPO = Path(__file__).resolve().parents[1]
 TEST_CONFIG = REPO / "config" / "test.yaml"

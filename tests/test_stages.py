@@ -7,10 +7,10 @@ import time
 import numpy as np
 import pytest
 
-from curvao import stages
-from curvao.bank import make_bank_entry
-from curvao.simulate import run_loop, run_loops
-from curvao.stages import STAGES, StageClock
+from curvao.compute import lapclock
+from curvao.compute.lapclock import STAGES, StageClock
+from curvao.control.bank import make_bank_entry
+from curvao.pipeline.loop_runs import run_loop, run_loops
 from paper_system import paper_config, paper_system
 
 SENSOR_STAGES = {"field", "fft_forward", "split", "fft_inverse", "collect"}
@@ -18,7 +18,7 @@ SENSOR_STAGES = {"field", "fft_forward", "split", "fft_inverse", "collect"}
 
 def test_laps_book_the_time_since_the_previous_lap(monkeypatch):
     ticks = iter([10.0, 11.0, 13.0, 20.0, 26.0, 30.0])
-    monkeypatch.setattr(stages.time, "perf_counter", lambda: next(ticks))
+    monkeypatch.setattr(lapclock.time, "perf_counter", lambda: next(ticks))
     clock = StageClock()  # 10
     clock.lap("mirror")  # 11: 1 s
     clock.lap("fft_forward")  # 13: 2 s
@@ -69,7 +69,7 @@ def test_stage_clock_books_every_stage_and_leaves_the_numbers_unchanged():
 
 def test_array_module_sensor_books_its_stages():
     """The NumPy/CuPy-style sensor books the same five stages, with the same result."""
-    from curvao.wfs import make_curvature_sensor
+    from curvao.wfs.curvature import make_curvature_sensor
 
     system = paper_system()
     g = system.geometry

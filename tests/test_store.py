@@ -13,6 +13,7 @@ import zarr.codecs
 import curvao
 from curvao import store
 from curvao.config import config_hash, load_config
+from curvao.store import zarr_io
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -116,7 +117,7 @@ def test_overwrite_replaces_store(tmp_path, dataset):
 
 def test_overwrite_without_atomic_exchange(tmp_path, dataset, monkeypatch):
     # Where renameat2(RENAME_EXCHANGE) is unavailable the store is moved aside instead.
-    monkeypatch.setattr(store, "_exchange", lambda a, b: False)
+    monkeypatch.setattr(zarr_io, "_exchange", lambda a, b: False)
     path = tmp_path / "s.zarr"
     store.write_store(dataset, path)
     other = (dataset * 2).assign_attrs(dataset.attrs)
@@ -133,7 +134,7 @@ def test_exchange_swaps_or_leaves_untouched(tmp_path):
     b.mkdir()
     (a / "from_a").touch()
     (b / "from_b").touch()
-    swapped = store._exchange(a, b)
+    swapped = zarr_io._exchange(a, b)
     if swapped:
         assert [p.name for p in a.iterdir()] == ["from_b"]
         assert [p.name for p in b.iterdir()] == ["from_a"]

@@ -9,16 +9,11 @@ import numpy as np
 import pytest
 import xarray as xr
 
-from curvao.cluster import scheduler_address
+from curvao.compute.lapclock import STAGES
 from curvao.config import load_config, sweep_axes
-from curvao.stages import STAGES
-from curvao.sweep import (
-    finalize,
-    loop_summary,
-    open_or_create_work_store,
-    run_sweep,
-    stage_shares,
-)
+from curvao.pipeline.cluster import scheduler_address
+from curvao.pipeline.sweep import loop_summary, run_sweep, stage_shares
+from curvao.pipeline.sweep_store import finalize, open_or_create_work_store
 from paper_system import write_system_and_bank
 
 REPO = Path(__file__).resolve().parents[1]

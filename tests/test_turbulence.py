@@ -1,4 +1,4 @@
-"""Tests of curvao.turbulence: phase-screen statistics, scaling, translation, loading.
+"""Tests of curvao.atmosphere.phase_screens: phase-screen statistics, scaling, translation, loading.
 
 Reference: the Kolmogorov phase structure function D(r) = 6.88 (r / r0)^(5/3) and the
 von Karman one in closed form, D(r) = 2 sigma^2 [1 - 2^(1/6) / Gamma(5/6) x^(5/6)
@@ -26,16 +26,16 @@ import pytest
 from scipy import integrate, special
 
 from curvao import units
-from curvao.turbulence import (
+from curvao.atmosphere.phase_screens import (
     _tilt_content_cell,
     _tilt_content_centre,
-    load_screen,
     make_phase_screen,
     phase_scale,
     screen_window,
     shift_per_frame,
     structure_function,
 )
+from curvao.atmosphere.screen_files import load_screen
 
 KOLMOGOROV_D = 6.88  # D(r) = 6.88 (r / r0)^(5/3)
 

@@ -5,17 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from curvao.pupil import make_annular_pupil, ring_offsets, ring_radii
-from curvao.turbulence import make_phase_screen, phase_scale
+from curvao.atmosphere.phase_screens import make_phase_screen, phase_scale
+from curvao.optics.pupil import make_annular_pupil, ring_offsets, ring_radii
 from curvao.units import seeing_to_r0
-from curvao.wfs import (
-    escape_taper,
-    fresnel_grid_size,
-    make_curvature_sensor,
-    noisy_signal,
-    photon_budget,
-    transfer_function,
-)
+from curvao.wfs.curvature import make_curvature_sensor
+from curvao.wfs.fresnel import escape_taper, fresnel_grid_size, transfer_function
+from curvao.wfs.photons import noisy_signal, photon_budget
 
 D = 7.9
 OBS = 1.0
@@ -283,7 +278,7 @@ def test_photon_noise_variance_matches_photon_count(pupil):
 
 def test_sensor_grid_size_is_the_grid_the_sensor_gets(pupil):
     """The configuration-only grid (used to plan FFTs ahead) equals the sensor's grid."""
-    from curvao.wfs import sensor_grid_size
+    from curvao.wfs.fresnel import sensor_grid_size
 
     for defocus in (0.1, 0.25, 0.6, 2.0):
         n = sensor_grid_size(DX, LAM, F, defocus, R_OUT, COLLECT, minimum=NIF)

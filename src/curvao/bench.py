@@ -3,13 +3,13 @@
 Prints one JSON object. Everything is measured in this run, on this machine:
 
 ``iter_per_s``
-    Iterations per second of one closed loop (:func:`curvao.simulate.run_loop`) at the
+    Iterations per second of one closed loop (:func:`curvao.pipeline.loop_runs.run_loop`) at the
     paper's size: 220 px pupil, 80 sub-apertures, l = 0.6 m, 0.8" seeing, photon noise,
     one core.
 ``fft_seconds_per_iter``
     The transforms one iteration needs (one forward, two inverse, on the sensor's grid),
     timed alone on the sensor's own work arrays, in short bursts between the loop's
-    iterations (:class:`curvao.fft.FFTProbe`): a machine whose speed drifts over
+    iterations (:class:`curvao.compute.fft.FFTProbe`): a machine whose speed drifts over
     minutes then gives a ratio of two times from the same minutes.
     ``fft_seconds_per_iter_range`` is the fastest and the slowest burst, a measure of
     that drift within the run.
@@ -17,17 +17,18 @@ Prints one JSON object. Everything is measured in this run, on this machine:
     Iteration time (the bursts left out) / ``fft_seconds_per_iter``.
 ``lockstep_loop_iter_per_s``, ``lockstep_overhead_ratio``
     The same per loop iteration of one sweep task (10 gains in lockstep sharing the
-    turbulence and one mirror product, :func:`curvao.simulate.run_loops`), one core,
+    turbulence and one mirror product, :func:`curvao.pipeline.loop_runs.run_loops`), one core,
     against its own bursts (``lockstep_fft_seconds_per_iter``).
 ``stage_seconds_per_iter``, ``lockstep_stage_seconds_per_loop_iter``
     Where those iterations' time went, stage by stage in the loop itself
-    (:class:`curvao.stages.StageClock`; the stage names are in :mod:`curvao.stages`),
+    (:class:`curvao.compute.lapclock.StageClock`; the stage names are in
+    :mod:`curvao.compute.lapclock`),
     the bursts left out. ``fft_forward`` + ``fft_inverse`` are the transforms as the
     loop meets them, with the caches the other stages leave; their sum over
     ``fft_seconds_per_iter`` is ``fft_in_loop_ratio``.
 ``mirror_seconds_alone``, ``overhead_floor_ratio``
     One mirror product of the single loop (the 80-row influence matrix times one voltage
-    vector, :func:`curvao.loop.mirror_phases`), timed alone right after the loop with
+    vector, :func:`curvao.control.loop.mirror_phases`), timed alone right after the loop with
     the matrix warm in the cache (median of 200); and ``fft_in_loop_ratio`` +
     ``mirror_seconds_alone`` / ``fft_seconds_per_iter``, the ``overhead_ratio`` the
     loop would have if every other stage (field, split, sums, noise, integrator,
@@ -38,7 +39,7 @@ Prints one JSON object. Everything is measured in this run, on this machine:
     both compute the same physics: noise-free, they are run side by side and their
     instantaneous Strehl series compared.
 ``sweep_loop_iter_per_s``, ``sweep_parallel_efficiency``
-    Loop iterations per second of the sweep's dask tasks (:func:`curvao.sweep.worker_task`)
+    Loop iterations per second of the sweep's dask tasks (:func:`curvao.pipeline.sweep.worker_task`)
     on a small real sweep, with one worker and with one worker per core; the efficiency
     is the many-worker throughput over (workers x one-worker throughput).
 ``peak_rss_mb``
@@ -67,13 +68,13 @@ from pathlib import Path
 
 import numpy as np
 
-from .stages import FFT_STAGES, StageClock
+from curvao.compute.lapclock import FFT_STAGES, StageClock
 
 REPO_CONFIG = Path(__file__).resolve().parents[2] / "config" / "config.yaml"
 
 
 def _default_config() -> dict:
-    from .config import load_config
+    from curvao.config.loading import load_config
 
     if not REPO_CONFIG.exists():
         raise FileNotFoundError(f"{REPO_CONFIG} not found: run from a curvao checkout")
@@ -94,8 +95,8 @@ def baseline_loop(system, cmat, seeing, defocus, gain, iterations):
     strehl : ndarray, shape (iterations,)
         Instantaneous Strehl at the imaging wavelength.
     """
-    from .pupil import crop, embed
-    from .simulate import turbulence_sequence
+    from curvao.optics.pupil import crop, embed
+    from curvao.pipeline.loop_runs import turbulence_sequence
 
     sensor = system.sensor(defocus)
     n = sensor.n
@@ -131,8 +132,8 @@ def baseline_loop(system, cmat, seeing, defocus, gain, iterations):
 
 
 def _loop_inputs(cfg: dict, defocus: float, device: str):
-    from .bank import make_bank_entry
-    from .system import System, make_system_dataset
+    from curvao.control.bank import make_bank_entry
+    from curvao.system import System, make_system_dataset
 
     system = System.from_dataset(make_system_dataset(cfg), cfg, device=device)
     cmat = make_bank_entry(system, cfg, defocus)["command_matrix"].values
@@ -141,9 +142,9 @@ def _loop_inputs(cfg: dict, defocus: float, device: str):
 
 def bench_loop(args) -> dict:
     """Single-loop figures (see the module docstring)."""
-    from .config import sweep_axes
-    from .fft import FFTProbe
-    from .simulate import run_loop
+    from curvao.compute.fft import FFTProbe
+    from curvao.config.axes import sweep_axes
+    from curvao.pipeline.loop_runs import run_loop
 
     cfg = _default_config()
     system, cmat = _loop_inputs(cfg, args.defocus, args.device)
@@ -233,9 +234,9 @@ def mirror_seconds_alone(phase_per_volt: np.ndarray, repeats: int = 200) -> floa
     Returns
     -------
     float
-        Median time of :func:`curvao.loop.mirror_phases` for one loop [s].
+        Median time of :func:`curvao.control.loop.mirror_phases` for one loop [s].
     """
-    from .loop import mirror_phases
+    from curvao.control.loop import mirror_phases
 
     ppv = np.asarray(phase_per_volt, dtype=np.float32)
     volts = np.random.default_rng(0).standard_normal((1, ppv.shape[0]))
@@ -251,11 +252,11 @@ def mirror_seconds_alone(phase_per_volt: np.ndarray, repeats: int = 200) -> floa
 
 def _lockstep_seconds(system, cmat, sensor, gains, args) -> tuple[float, float, dict]:
     """Seconds per loop iteration of one sweep task: the sweep's gains (0.1 .. 1.0 by
-    default) in lockstep (:func:`curvao.simulate.run_loops`, as the sweep runs them), one
+    default) in lockstep (:func:`curvao.pipeline.loop_runs.run_loops`, as the sweep runs them), one
     core, this process; one iteration's transforms timed between its iterations; and
     the stages' seconds per loop iteration."""
-    from .fft import FFTProbe
-    from .simulate import run_loops
+    from curvao.compute.fft import FFTProbe
+    from curvao.pipeline.loop_runs import run_loops
 
     n_it = max(args.iterations // 5, 20)
     run_loops(system, cmat, args.seeing, args.defocus, gains, iterations=10, sensor=sensor)
@@ -280,7 +281,7 @@ def _lockstep_seconds(system, cmat, sensor, gains, args) -> tuple[float, float, 
 
 
 def _sweep_config(iterations: int) -> dict:
-    from .config import load_config
+    from curvao.config.loading import load_config
 
     overrides = {
         "loop": {"iterations": iterations, "discard_iterations": 50},
@@ -297,10 +298,10 @@ def _sweep_config(iterations: int) -> dict:
 
 def _warm_worker(system_path: str, bank_path: str, cfg: dict) -> int:
     """Load the stores and plan the sensors' FFTs in a worker before the clock starts."""
-    from .config import sweep_axes
-    from .sweep import _worker_inputs
+    from curvao.config.axes import sweep_axes
+    from curvao.pipeline.sweep import sweep_inputs
 
-    system, _ = _worker_inputs(system_path, bank_path, cfg)
+    system = sweep_inputs(system_path, bank_path, cfg).system
     for d in sweep_axes(cfg)[1]:
         system.sensor(float(d))
     return os.getpid()
@@ -308,10 +309,10 @@ def _warm_worker(system_path: str, bank_path: str, cfg: dict) -> int:
 
 def bench_sweep(args) -> dict:
     """Loop iterations per second of the sweep's tasks, one worker and all workers."""
-    from .bank import write_system_and_bank
-    from .cluster import make_client
-    from .config import sweep_axes
-    from .sweep import worker_task
+    from curvao.config.axes import sweep_axes
+    from curvao.control.bank import write_system_and_bank
+    from curvao.pipeline.cluster import make_client
+    from curvao.pipeline.sweep import worker_task
 
     cfg = _sweep_config(args.sweep_iterations)
     seeing, defocus, gains = sweep_axes(cfg)
@@ -349,7 +350,7 @@ def bench_sweep(args) -> dict:
 def _machine() -> dict:
     import scipy
 
-    from . import fft
+    from curvao.compute import fft
 
     info = {
         "processor": platform.processor() or platform.machine(),

@@ -20,11 +20,13 @@ from pathlib import Path
 
 import numpy as np
 
-from . import __version__
-from .bank import make_bank_entry, select_defocus
-from .config import ConfigError, load_config, stage_hash
-from .store import StoreIntegrityError
-from .system import System, make_system_dataset
+from curvao import __version__
+from curvao.config.hashing import stage_hash
+from curvao.config.loading import load_config
+from curvao.config.messages import ConfigError
+from curvao.control.bank import make_bank_entry, select_defocus
+from curvao.store.integrity import StoreIntegrityError
+from curvao.system import System, make_system_dataset
 
 
 def _progress_printer(stream, every: float = 0.05):
@@ -54,9 +56,10 @@ def _load_system(results: Path, cfg: dict, log) -> System:
 
     The command never writes into ``results/``: the stores belong to the
     Snakemake pipeline, which tracks how they were made. A store it uses is checked
-    against its checksums first (:class:`curvao.store.StoreIntegrityError` otherwise).
+    against its checksums first (:class:`curvao.store.integrity.StoreIntegrityError` otherwise).
     """
-    from .store import check_store, open_store
+    from curvao.store.integrity import check_store
+    from curvao.store.zarr_io import open_store
 
     path = results / "system.zarr"
     want = stage_hash(cfg, "system")
@@ -75,7 +78,8 @@ def _load_system(results: Path, cfg: dict, log) -> System:
 
 
 def _command_matrix(results: Path, system: System, cfg: dict, defocus: float, log) -> np.ndarray:
-    from .store import check_store, open_store
+    from curvao.store.integrity import check_store
+    from curvao.store.zarr_io import open_store
 
     path = results / "bank.zarr"
     if path.exists():
@@ -96,7 +100,7 @@ def _command_matrix(results: Path, system: System, cfg: dict, defocus: float, lo
 
 def cmd_loop(args: argparse.Namespace) -> int:
     """Run one closed loop and print its long-exposure Strehl."""
-    from .simulate import run_loop
+    from curvao.pipeline.loop_runs import run_loop
 
     paths = args.config or ["config/config.yaml"]
     overrides: dict = {"loop": {"gain": args.gain}}
@@ -184,14 +188,15 @@ def cmd_loop(args: argparse.Namespace) -> int:
 
 def cmd_show(args: argparse.Namespace) -> int:
     """Print a readable summary of a store, or the values of one of its variables."""
-    from .show import run
+    from curvao.store.show import run
 
     return run(args.store, args.var, verify=args.verify)
 
 
 def cmd_seal(args: argparse.Namespace) -> int:
     """Record checksums in stores written before curvao recorded them."""
-    from .store import open_store, seal_store
+    from curvao.store.integrity import seal_store
+    from curvao.store.zarr_io import open_store
 
     status = 0
     for path in args.stores:

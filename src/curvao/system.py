@@ -15,12 +15,14 @@ from functools import cached_property
 import numpy as np
 import xarray as xr
 
-from . import dm, turbulence
-from .backend import array_module
-from .config import defocus_values
-from .pupil import make_annular_pupil, make_subaperture_map
-from .realizations import stream_key
-from .wfs import CurvatureSensor, make_curvature_sensor, sensor_grid_size
+from curvao.atmosphere import phase_screens, screen_files
+from curvao.compute.backend import array_module
+from curvao.config.axes import defocus_values
+from curvao.optics import bimorph
+from curvao.optics.pupil import make_annular_pupil, make_subaperture_map
+from curvao.pipeline.realizations import stream_key
+from curvao.wfs.curvature import CurvatureSensor, make_curvature_sensor
+from curvao.wfs.fresnel import sensor_grid_size
 
 
 def _geometry(cfg: dict) -> dict:
@@ -64,7 +66,7 @@ def fresnel_grids(cfg: dict) -> dict[float, int]:
 def sec3_screen(cfg: dict, realization: int, dx: float) -> np.ndarray:
     """The generated Sec. 3 phase screen of one realisation [rad for r0 = 1 pixel].
 
-    Drawn from ``rng(stream_key([seed, 0], realization))`` (:mod:`curvao.realizations`),
+    Drawn from ``rng(stream_key([seed, 0], realization))`` (:mod:`curvao.pipeline.realizations`),
     ``atmosphere.screen_pixels`` (rows, columns), with the configured subharmonics and
     outer scale. Realisation 0 is the screen of ``results/system.zarr``. A configured
     ``atmosphere.screen_file`` is one screen only, so it has no other realisations.
@@ -87,7 +89,7 @@ def sec3_screen(cfg: dict, realization: int, dx: float) -> np.ndarray:
     shape = (int(atm["screen_pixels"][0]), int(atm["screen_pixels"][1]))
     rng = np.random.default_rng(stream_key([int(cfg["seed"]), 0], realization))
     l0 = atm.get("outer_scale_m")
-    return turbulence.make_phase_screen(
+    return phase_screens.make_phase_screen(
         shape,
         rng,
         subharmonics=int(atm["subharmonics"]),
@@ -132,7 +134,7 @@ def make_system_dataset(cfg: dict) -> xr.Dataset:
     n_sa = 2 * int(np.ceil(r_collect / dx)) + 3
     sa_map = make_subaperture_map(n_sa, dx, g["rings"], g["r_inner"], g["r_outer"], 0.0, r_collect)
     rim = float(cfg["dm"]["outer_radius"]) * g["r_outer"]
-    influence = dm.make_influence_functions(
+    influence = bimorph.make_influence_functions(
         n_if,
         dx,
         g["rings"],
@@ -153,7 +155,7 @@ def make_system_dataset(cfg: dict) -> xr.Dataset:
     atm = cfg["atmosphere"]
     shape = (int(atm["screen_pixels"][0]), int(atm["screen_pixels"][1]))
     if atm.get("screen_file"):
-        screen = turbulence.load_screen(atm["screen_file"], shape)
+        screen = screen_files.load_screen(atm["screen_file"], shape)
         screen_source = f"file {atm['screen_file']}"
     else:
         screen = sec3_screen(cfg, 0, dx)
@@ -251,7 +253,7 @@ class System:
         """Build from a system dataset (see :func:`make_system_dataset`).
 
         ``device="gpu"`` puts the sensors' and loops' arrays on a GPU with CuPy
-        (:mod:`curvao.backend`); the default is the CPU.
+        (:mod:`curvao.compute.backend`); the default is the CPU.
         """
         array_module(device)  # fail here, with the install hint, if it is not available
         pupil = np.asarray(ds["pupil"].values, dtype=bool)
@@ -302,6 +304,15 @@ class System:
         """
         k = 2 * np.pi / self.sensing_wavelength
         return (2 * k) * self.influence_pupil
+
+    def voltage_limit(self) -> float:
+        """Largest command [V] of the mirror's stroke limit
+        (:func:`curvao.optics.bimorph.voltage_limit`
+        of ``dm.min_curvature_radius_m`` and ``dm.laplacian_per_volt``)."""
+        dm = self.cfg["dm"]
+        return bimorph.voltage_limit(
+            float(dm["min_curvature_radius_m"]), float(dm["laplacian_per_volt"])
+        )
 
     def sensor(self, defocus_m: float) -> CurvatureSensor:
         """The curvature sensor for one defocus distance [m]."""

@@ -11,8 +11,8 @@
 # when a scenario has `figure: N`), MAGNITUDE_SCAN_TARGETS the scan's store and figure (none
 # when magnitude_scan is null), for rule all.
 
-from curvao.magnitude_scan import check_magnitude_scan
-from curvao.scenarios import check_adaptive_config
+from curvao.pipeline.magnitude_scan import check_magnitude_scan
+from curvao.config.section4_checks import check_adaptive_config
 
 # Cross-checks of the adaptive section (scenario names and kinds, windows, screen length)
 # and of the magnitude scan before any job runs, like the schema checks of the Snakefile.
@@ -127,85 +127,22 @@ rule magnitude_scan_figure:
         "../scripts/plot_magnitude_scan.py"
 
 
-rule fig3:
+rule section4_figure:
     input:
         adaptive="results/adaptive.zarr",
     output:
         png=report(
-            "results/figures/fig3.png",
-            caption="../report/fig3.rst",
+            "results/figures/fig{number}.png",
+            caption="../report/section4_figure.rst",
             category="Section 4",
         ),
-        pdf="results/figures/fig3.pdf",
+        pdf="results/figures/fig{number}.pdf",
+    wildcard_constraints:
+        number="[3-6]",
     benchmark:
-        "logs/benchmarks/figures/fig3.tsv"
-    params:
-        figure=3,
+        "logs/benchmarks/figures/fig{number}.tsv"
     log:
-        "logs/figures/fig3.log",
-    threads: 1
-    script:
-        "../scripts/plot_adaptive.py"
-
-
-rule fig4:
-    input:
-        adaptive="results/adaptive.zarr",
-    output:
-        png=report(
-            "results/figures/fig4.png",
-            caption="../report/fig4.rst",
-            category="Section 4",
-        ),
-        pdf="results/figures/fig4.pdf",
-    benchmark:
-        "logs/benchmarks/figures/fig4.tsv"
-    params:
-        figure=4,
-    log:
-        "logs/figures/fig4.log",
-    threads: 1
-    script:
-        "../scripts/plot_adaptive.py"
-
-
-rule fig5:
-    input:
-        adaptive="results/adaptive.zarr",
-    output:
-        png=report(
-            "results/figures/fig5.png",
-            caption="../report/fig5.rst",
-            category="Section 4",
-        ),
-        pdf="results/figures/fig5.pdf",
-    benchmark:
-        "logs/benchmarks/figures/fig5.tsv"
-    params:
-        figure=5,
-    log:
-        "logs/figures/fig5.log",
-    threads: 1
-    script:
-        "../scripts/plot_adaptive.py"
-
-
-rule fig6:
-    input:
-        adaptive="results/adaptive.zarr",
-    output:
-        png=report(
-            "results/figures/fig6.png",
-            caption="../report/fig6.rst",
-            category="Section 4",
-        ),
-        pdf="results/figures/fig6.pdf",
-    benchmark:
-        "logs/benchmarks/figures/fig6.tsv"
-    params:
-        figure=6,
-    log:
-        "logs/figures/fig6.log",
+        "logs/figures/fig{number}.log",
     threads: 1
     script:
         "../scripts/plot_adaptive.py"

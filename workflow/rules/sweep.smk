@@ -13,8 +13,8 @@
 #                     clusters (profiles/slurm), where each job is one allocation, and for
 #                     runs longer than a sitting: each finished part is kept on its own.
 
-from curvao.realizations import count as realization_count
-from curvao.sweep_store import part_hash, part_labels, store_hash
+from curvao.pipeline.realizations import count as realization_count
+from curvao.pipeline.sweep_store import part_hash, part_labels, store_hash
 
 SWEEP_PARTS = part_labels(config)
 SWEEP_REALIZATIONS = [str(r) for r in range(realization_count(config))]

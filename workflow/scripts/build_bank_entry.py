@@ -2,13 +2,13 @@
 
 if __name__ == "__main__":
     smk = snakemake  # noqa: F821 (injected by Snakemake)
-    from curvao.rulescript import prepare
+    from curvao.workflow.rulescript import prepare
 
     log = prepare(smk)  # threads pinned before NumPy is imported
 
     from curvao import store
-    from curvao.bank import make_bank_entry
     from curvao.config import parse_defocus_label
+    from curvao.control.bank import make_bank_entry
 
     defocus_m = parse_defocus_label(smk.wildcards.defocus)
     system = store.open_store(smk.input.system).load()

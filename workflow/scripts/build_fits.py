@@ -2,12 +2,12 @@
 
 if __name__ == "__main__":
     smk = snakemake  # noqa: F821 (injected by Snakemake)
-    from curvao.rulescript import prepare
+    from curvao.workflow.rulescript import prepare
 
     log = prepare(smk)  # threads pinned before NumPy is imported
 
     from curvao import store
-    from curvao.fits import make_fits_dataset
+    from curvao.pipeline.defocus_law import make_fits_dataset
 
     sweep = store.open_store(smk.input.sweep).load()
     longexposure = store.open_store(smk.input.longexposure).load()

@@ -2,14 +2,15 @@
 
 if __name__ == "__main__":
     smk = snakemake  # noqa: F821 (injected by Snakemake)
-    from curvao.rulescript import prepare
+    from curvao.workflow.rulescript import prepare
 
     log = prepare(smk)  # threads pinned before NumPy is imported
 
     import time
 
     from curvao import store
-    from curvao.longexposure import load_system, make_longexposure_dataset
+    from curvao.pipeline.longexposure import make_longexposure_dataset
+    from curvao.store.schema import load_system
 
     start = time.perf_counter()
     system = load_system(smk.input.system, smk.config)

@@ -2,12 +2,12 @@
 
 if __name__ == "__main__":
     smk = snakemake  # noqa: F821 (injected by Snakemake)
-    from curvao.rulescript import prepare
+    from curvao.workflow.rulescript import prepare
 
     log = prepare(smk)  # threads pinned before NumPy is imported
 
     from curvao import store
-    from curvao.bank import gather_bank
+    from curvao.control.bank import gather_bank
 
     entries = [store.open_store(path) for path in smk.input]
     ds = gather_bank(entries)

@@ -2,7 +2,7 @@
 
 if __name__ == "__main__":
     smk = snakemake  # noqa: F821 (injected by Snakemake)
-    from curvao.rulescript import prepare
+    from curvao.workflow.rulescript import prepare
 
     log = prepare(smk, threads=1)  # the transforms run on one thread, as in the loops
 
@@ -10,7 +10,7 @@ if __name__ == "__main__":
     import os
 
     import curvao
-    from curvao import fft
+    from curvao.compute import fft
 
     records = fft.plan_grids(smk.params.grids)
     for r in records:

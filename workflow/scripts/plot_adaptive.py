@@ -1,8 +1,9 @@
-"""Snakemake script of rules ``fig3`` .. ``fig6``: the paper's Sec. 4 figures from adaptive.zarr."""
+"""Snakemake script of rule ``section4_figure`` (``fig3`` .. ``fig6``): the paper's Sec. 4 figures
+from adaptive.zarr."""
 
 if __name__ == "__main__":
     smk = snakemake  # noqa: F821 (injected by Snakemake)
-    from curvao.rulescript import prepare
+    from curvao.workflow.rulescript import prepare
 
     log = prepare(smk)
 
@@ -11,10 +12,10 @@ if __name__ == "__main__":
     matplotlib.use("Agg")
 
     from curvao import store
-    from curvao.figures import save_figure
-    from curvao.figures_adaptive import description, plot_fig3, plot_scenario_figure
+    from curvao.plots.adaptive_figures import description, plot_fig3, plot_scenario_figure
+    from curvao.plots.sweep_figures import save_figure
 
-    number = int(smk.params.figure)
+    number = int(smk.wildcards.number)
     ds = store.open_store(smk.input.adaptive)
     fig = plot_fig3(ds) if number == 3 else plot_scenario_figure(ds, number)
     text = description(ds)

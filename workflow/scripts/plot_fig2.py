@@ -2,7 +2,7 @@
 
 if __name__ == "__main__":
     smk = snakemake  # noqa: F821 (injected by Snakemake)
-    from curvao.rulescript import prepare
+    from curvao.workflow.rulescript import prepare
 
     log = prepare(smk)
 
@@ -11,7 +11,7 @@ if __name__ == "__main__":
     matplotlib.use("Agg")
 
     from curvao import store
-    from curvao.figures import plot_fig2, save_figure
+    from curvao.plots.sweep_figures import plot_fig2, save_figure
 
     sweep = store.open_store(smk.input.sweep)
     fits = store.open_store(smk.input.fits)

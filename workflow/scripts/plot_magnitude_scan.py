@@ -2,7 +2,7 @@
 
 if __name__ == "__main__":
     smk = snakemake  # noqa: F821 (injected by Snakemake)
-    from curvao.rulescript import prepare
+    from curvao.workflow.rulescript import prepare
 
     log = prepare(smk)
 
@@ -11,8 +11,8 @@ if __name__ == "__main__":
     matplotlib.use("Agg")
 
     from curvao import store
-    from curvao.figures import save_figure
-    from curvao.figures_adaptive import description, plot_magnitude_scan
+    from curvao.plots.adaptive_figures import description, plot_magnitude_scan
+    from curvao.plots.sweep_figures import save_figure
 
     ds = store.open_store(smk.input.scan)
     text = description(ds, "magnitude_scan.zarr")

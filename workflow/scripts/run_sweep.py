@@ -3,15 +3,15 @@
 
 if __name__ == "__main__":
     smk = snakemake  # noqa: F821 (injected by Snakemake)
-    from curvao.rulescript import prepare
+    from curvao.workflow.rulescript import prepare
 
     # one BLAS thread per dask worker (LocalCluster workers inherit the environment)
     log = prepare(smk, threads=1, echo=True)
 
     import numpy as np
 
-    from curvao import sweep
-    from curvao.sweep_store import reference_from_part
+    from curvao.pipeline import sweep, sweep_store
+    from curvao.pipeline.sweep_store import reference_from_part
 
     index = smk.params.seeing_index
     realization = smk.params.realization
@@ -31,5 +31,5 @@ if __name__ == "__main__":
         realizations=[int(realization)] if part else None,
         reference=reference,
     )
-    sweep.finalize(smk.params.work, smk.output[0], smk.config, reference=reference, part=part)
+    sweep_store.finalize(smk.params.work, smk.output[0], smk.config, reference=reference, part=part)
     log.info("wrote %s", smk.output[0])

@@ -1,0 +1,1 @@
+"""Turbulence: Kolmogorov phase screens and the Sec. 4 seeing sequences."""

@@ -1,0 +1,1 @@
+"""Numerical engines: the array back end, FFT plans, compiled kernels, the lap clock."""

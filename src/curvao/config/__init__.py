@@ -1,0 +1,34 @@
+"""The configuration: reading, validation, stage hashes and the sweep's axes."""
+
+from curvao.config.axes import (
+    MAX_GRID_VALUES,
+    defocus_label,
+    defocus_values,
+    parse_defocus_label,
+    stepped_values,
+    sweep_axes,
+)
+from curvao.config.hashing import STAGE_SECTIONS, config_hash, stage_hash
+from curvao.config.loading import DEFAULT_CONFIG, load_config
+from curvao.config.messages import ConfigError
+from curvao.config.section4_checks import check_adaptive_config, required_screen_columns
+from curvao.config.validate import load_schema, validate_config
+
+__all__ = [
+    "DEFAULT_CONFIG",
+    "MAX_GRID_VALUES",
+    "STAGE_SECTIONS",
+    "ConfigError",
+    "check_adaptive_config",
+    "config_hash",
+    "defocus_label",
+    "defocus_values",
+    "load_config",
+    "load_schema",
+    "parse_defocus_label",
+    "required_screen_columns",
+    "stage_hash",
+    "stepped_values",
+    "sweep_axes",
+    "validate_config",
+]

@@ -1,0 +1,120 @@
+"""Hashes of the configuration: of the whole, and of the sections each pipeline stage
+depends on (so that Snakemake reruns exactly the stages whose inputs changed).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = [
+    "config_hash",
+]
+
+
+# ---------------------------------------------------------------------------------------
+# Helpers for stages that use the configuration
+# ---------------------------------------------------------------------------------------
+
+
+def _json_default(value: Any):
+    if isinstance(value, np.ndarray | np.generic):
+        return value.tolist()
+    if isinstance(value, Path):
+        return str(value)
+    raise TypeError(f"config value of type {type(value).__name__} cannot be hashed")
+
+
+def config_hash(cfg: Mapping) -> str:
+    """Short content hash of a configuration.
+
+    Parameters
+    ----------
+    cfg : mapping
+        Configuration; key order does not matter.
+
+    Returns
+    -------
+    str
+        First 16 hex digits of the SHA-256 of the canonical JSON (sorted keys, compact
+        separators). Note that ``1`` and ``1.0`` hash differently.
+    """
+    text = json.dumps(
+        cfg, sort_keys=True, separators=(",", ":"), ensure_ascii=True, default=_json_default
+    )
+    return hashlib.sha256(text.encode("utf-8")).hexdigest()[:16]
+
+
+#: Configuration sections each stage's products depend on. A stage is rerun (and a
+#: stored product reused) according to the hash of these sections only, so changing,
+#: e.g., the sweep grid does not rebuild the influence functions.
+_SYSTEM = ("seed", "telescope", "wfs", "dm", "atmosphere")
+_BANK = (*_SYSTEM, "calibration", "bank")
+_SWEEP = (*_BANK, "source", "loop", "sweep")
+_SWEEP_REALIZATIONS = ("realizations.count", "realizations.sweep_window")
+_SEC4 = (*_SWEEP, "imaging", "adaptive", *_SWEEP_REALIZATIONS)
+STAGE_SECTIONS: dict[str, tuple[str, ...]] = {
+    "system": _SYSTEM,
+    "calibration": (*_SYSTEM, "calibration"),
+    "bank": _BANK,
+    # the tasks of realisation 0 (their part stores); the whole store: curvao.pipeline.sweep_store
+    "sweep": _SWEEP,
+    "longexposure": (*_SYSTEM, "loop", "imaging", "sweep", "realizations.longexposure"),
+    "fits": (*_SWEEP, "imaging", *_SWEEP_REALIZATIONS, "realizations.longexposure"),
+    "k3": (*_SWEEP, "imaging", "adaptive", *_SWEEP_REALIZATIONS, "realizations.k3"),
+    "adaptive": (*_SWEEP, "imaging", "adaptive", *_SWEEP_REALIZATIONS, "realizations.adaptive"),
+    "magnitude_scan": (*_SEC4, "realizations.adaptive", "magnitude_scan"),
+}
+
+
+#: Keys that never change a product (where to compute, defaults of other commands).
+HASH_IGNORED: tuple[str, ...] = (
+    "sweep.scheduler_address",
+    "sweep.security",
+    "sweep.split",
+    "loop.gain",
+)
+
+
+def stage_hash(cfg: Mapping, stage: str) -> str:
+    """Hash of the configuration sections a pipeline stage depends on.
+
+    Parameters
+    ----------
+    cfg : mapping
+        Configuration.
+    stage : str
+        A key of :data:`STAGE_SECTIONS`, or ``"all"`` for the whole configuration.
+
+    Returns
+    -------
+    str
+        16 hex digits (see :func:`config_hash`).
+    """
+    if stage == "all":
+        return config_hash(cfg)
+    try:
+        sections = STAGE_SECTIONS[stage]
+    except KeyError:
+        raise ValueError(
+            f"unknown stage {stage!r} (known: {', '.join(STAGE_SECTIONS)}, all)"
+        ) from None
+    picked: dict[str, Any] = {}
+    for key in sections:
+        section, _, sub = key.partition(".")
+        if section not in cfg:
+            continue
+        if not sub:
+            picked[section] = cfg[section]
+        elif isinstance(cfg[section], Mapping) and sub in cfg[section]:
+            picked.setdefault(section, {})[sub] = cfg[section][sub]
+    for dotted in HASH_IGNORED:
+        section, key = dotted.split(".")
+        if section in picked and isinstance(picked[section], Mapping):
+            picked[section] = {k: v for k, v in picked[section].items() if k != key}
+    return config_hash(picked)

@@ -1,0 +1,117 @@
+"""Reading the configuration: YAML files (duplicate keys refused) merged onto the default
+``config/config.yaml``, then validated.
+"""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Mapping
+from pathlib import Path
+
+import yaml
+
+from curvao.config.messages import ConfigError
+from curvao.config.validate import validate_config
+
+__all__ = [
+    "DEFAULT_CONFIG",
+    "load_config",
+]
+
+DEFAULT_CONFIG = Path("config") / "config.yaml"
+"""The default configuration, relative to the repository root (the Snakemake working
+directory). It is not shipped inside the package; :func:`load_config` reads it when it
+is given no path."""
+
+
+# ---------------------------------------------------------------------------------------
+# Reading and merging
+# ---------------------------------------------------------------------------------------
+
+
+class _UniqueKeyLoader(yaml.SafeLoader):
+    """Safe YAML loader that refuses a key repeated in one mapping."""
+
+
+def _construct_mapping(loader: _UniqueKeyLoader, node: yaml.MappingNode, deep: bool = False):
+    loader.flatten_mapping(node)
+    seen = set()
+    for key_node, _ in node.value:
+        key = loader.construct_object(key_node, deep=deep)
+        if key in seen:
+            raise yaml.constructor.ConstructorError(
+                "while constructing a mapping",
+                node.start_mark,
+                f"found duplicate key {key!r}",
+                key_node.start_mark,
+            )
+        seen.add(key)
+    return loader.construct_mapping(node, deep=deep)
+
+
+_UniqueKeyLoader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _construct_mapping)
+
+
+def _read_yaml(path: Path) -> dict:
+    """Read one YAML file that must contain a mapping."""
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ConfigError(f"config file '{path}': cannot be read ({exc.strerror or exc})") from exc
+    try:
+        data = yaml.load(text, Loader=_UniqueKeyLoader)  # a SafeLoader subclass
+    except yaml.YAMLError as exc:
+        detail = " ".join(str(exc).split())
+        raise ConfigError(f"config file '{path}': malformed YAML ({detail})") from exc
+    if not isinstance(data, dict):
+        kind = "empty" if data is None else f"a {type(data).__name__}"
+        raise ConfigError(
+            f"config file '{path}': must contain a mapping of keys at top level, found {kind}"
+        )
+    return data
+
+
+def _deep_merge(base: dict, update: Mapping) -> dict:
+    """Merge ``update`` onto ``base`` in place: mappings recursively, anything else replaced."""
+    for key, value in update.items():
+        if isinstance(value, Mapping) and isinstance(base.get(key), dict):
+            _deep_merge(base[key], value)
+        else:
+            base[key] = copy.deepcopy(value)
+    return base
+
+
+def load_config(*paths: str | Path, overrides: Mapping | None = None) -> dict:
+    """Read, merge and validate configuration files.
+
+    Parameters
+    ----------
+    *paths : str or Path
+        YAML files read in order; each is deep-merged onto the previous ones (mappings
+        merged key by key, lists and scalars replaced). The first is normally the complete
+        ``config/config.yaml``; later ones are override files. With no path,
+        :data:`DEFAULT_CONFIG` (relative to the current directory) is read.
+    overrides : mapping, optional
+        Nested mapping merged last, in the same way (e.g. ``{"loop": {"gain": 0.3}}``).
+
+    Returns
+    -------
+    dict
+        The merged, validated configuration.
+
+    Raises
+    ------
+    ConfigError
+        If a file cannot be read, is malformed YAML or is not a mapping, or if the merged
+        configuration is invalid (see :func:`validate_config`).
+    """
+    if not paths:
+        paths = (DEFAULT_CONFIG,)
+    cfg: dict = {}
+    for path in paths:
+        _deep_merge(cfg, _read_yaml(Path(path)))
+    if overrides is not None:
+        if not isinstance(overrides, Mapping):
+            raise ConfigError(f"config overrides must be a mapping, got {type(overrides).__name__}")
+        _deep_merge(cfg, overrides)
+    return validate_config(cfg)

@@ -1,0 +1,1 @@
+"""Control: interaction and command matrices, the bank, the loop, the defocus controller."""

@@ -1,0 +1,1 @@
+"""Telescope optics: the pupil and its sub-apertures, the bimorph mirror, images."""

@@ -1,0 +1,294 @@
+"""Running the Sec. 4 stages: the k3 loops and the scenario runs as tasks on the dask
+client, each worker loading the system and bank once.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import time
+from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
+
+import numpy as np
+import xarray as xr
+
+from curvao.config.hashing import config_hash
+from curvao.config.section4_checks import check_adaptive_config
+from curvao.pipeline.adaptive_store import make_adaptive_dataset
+from curvao.pipeline.cluster import scheduler_settings
+from curvao.pipeline.defocus_law import (
+    reference_realization,
+)
+from curvao.pipeline.k3_calibration import make_k3_dataset, run_k3_loop
+from curvao.pipeline.realizations import count as realization_count
+from curvao.pipeline.scenarios import (
+    MODES,
+    Scenario,
+    ScenarioPlan,
+    expand_scenarios,
+    plan_scenarios,
+    run_scenario,
+)
+from curvao.pipeline.section4 import FITS_VARIABLES, adaptive_system
+from curvao.pipeline.tasks import TaskRunner, WorkerInputs, worker_cached
+from curvao.store.schema import require
+
+__all__ = [
+    "describe_loops",
+    "run_adaptive_stage",
+    "run_k3_stage",
+    "run_scenario_runs",
+    "section4_inputs",
+]
+
+log = logging.getLogger("curvao.pipeline.section4_tasks")
+
+
+# ---------------------------------------------------------------------------------------
+# workers and drivers
+# ---------------------------------------------------------------------------------------
+
+
+def section4_inputs(system_path: str, bank_path: str, cfg: Mapping) -> WorkerInputs:
+    """The Sec. 4 system (:func:`curvao.pipeline.section4.adaptive_system`), its systems
+    on the other realisations' screens, the bank and the sensors, kept in this process
+    (:func:`curvao.pipeline.tasks.worker_cached`)."""
+    key = (str(system_path), str(bank_path), config_hash(cfg))
+    return worker_cached(
+        "section4",
+        key,
+        lambda: WorkerInputs.read(
+            str(system_path),
+            str(bank_path),
+            cfg,
+            for_realization=lambda system, r: adaptive_system(system, cfg, realization=r),
+            adapt=lambda system: adaptive_system(system, cfg),
+        ),
+    )
+
+
+def k3_task(
+    system_path: str,
+    bank_path: str,
+    cfg: Mapping,
+    seeing_arcsec: float,
+    defocus: float,
+    gain: float,
+    realization: int = 0,
+) -> tuple[int, float, dict[str, np.ndarray], float]:
+    """Worker task: one k3 loop; returns (realization, seeing, series, seconds)."""
+    t0 = time.perf_counter()
+    ctx = section4_inputs(system_path, bank_path, cfg)
+    sensor, cmat = ctx.make(defocus)
+    res = run_k3_loop(
+        ctx.system_of(realization), cmat, seeing_arcsec, defocus, gain, sensor=sensor,
+        realization=realization,
+    )  # fmt: skip
+    out = {"mirror_variance": res.mirror_variance, "strehl": res.strehl_series}
+    return int(realization), seeing_arcsec, out, time.perf_counter() - t0
+
+
+def scenario_task(
+    system_path: str,
+    bank_path: str,
+    cfg: Mapping,
+    scenario: Scenario,
+    mode: str,
+    plan: ScenarioPlan,
+    k3: float,
+    realization: int = 0,
+) -> tuple[int, str, str, dict[str, np.ndarray], float]:
+    """Worker task: one scenario run; returns (realization, name, mode, series, seconds)."""
+    t0 = time.perf_counter()
+    ctx = section4_inputs(system_path, bank_path, cfg)
+    out = run_scenario(
+        ctx.system_of(realization), scenario, mode, plan, k3, ctx.make, ctx.bank_defocus,
+        realization,
+    )  # fmt: skip
+    return int(realization), scenario.name, mode, out, time.perf_counter() - t0
+
+
+def describe_loops(cfg: Mapping, loops: Sequence[tuple[float, int]]) -> str:
+    """One line: the number of loops, their iterations, and the iterations per Fresnel grid.
+
+    Parameters
+    ----------
+    cfg : mapping
+        Validated configuration (the grids of :func:`curvao.system.fresnel_grids`).
+    loops : sequence of (defocus [m], iterations)
+        One entry per loop; a defocus outside the bank counts as grid 0.
+    """
+    from curvao.system import fresnel_grids
+
+    grids = fresnel_grids(dict(cfg))
+    bank = np.array(sorted(grids))
+    by_grid: dict[int, int] = {}
+    for defocus, iterations in loops:
+        near = np.flatnonzero(np.abs(bank - float(defocus)) < 1e-9)
+        n = grids[float(bank[near[0]])] if near.size else 0
+        by_grid[n] = by_grid.get(n, 0) + int(iterations)
+    total = sum(by_grid.values())
+    parts = ", ".join(f"{n} px: {it / 1e6:.3g} M" for n, it in sorted(by_grid.items()))
+    return f"{len(loops)} loops, {total / 1e6:.3g} M iterations; by Fresnel grid {parts}"
+
+
+def _open(path: str | os.PathLike) -> xr.Dataset:
+    from curvao.store.zarr_io import open_store
+
+    ds = open_store(Path(path))
+    try:
+        return ds.load()
+    finally:
+        ds.close()
+
+
+def run_k3_stage(
+    system_path: str | os.PathLike,
+    bank_path: str | os.PathLike,
+    fits_path: str | os.PathLike,
+    cfg: Mapping,
+    n_workers: int = 1,
+    report: Callable[[str], None] | None = None,
+) -> xr.Dataset:
+    """The k3 loops of every realisation and every seeing of ``fits.zarr`` with a finite
+    l0, and the k3 dataset."""
+    report = report or log.info
+    check_adaptive_config(cfg)
+    scheduler = scheduler_settings(cfg)  # a bad TLS setting stops here
+    fits = reference_realization(_open(fits_path))
+    require(fits, fits_path, FITS_VARIABLES, ordered=False)
+    s = np.asarray(fits["seeing"].values, dtype=float)
+    l0 = np.asarray(fits["l0"].transpose("seeing").values, dtype=float)
+    g0 = np.asarray(fits["g0"].transpose("seeing").values, dtype=float)
+    n_real = realization_count(cfg, "k3")
+    order = [i for i in np.argsort(l0) if np.isfinite(l0[i]) and np.isfinite(g0[i])]
+    tasks = [
+        (str(system_path), str(bank_path), dict(cfg), float(s[i]), float(l0[i]), float(g0[i]), r)
+        for r in range(n_real)  # realisation by realisation: a worker keeps few screens
+        for i in order  # small defocus (large Fresnel grid) first
+    ]
+    n_it = int(cfg["adaptive"]["k3"]["iterations"])
+    report(
+        f"k3: {len(order)} seeing values x {n_real} realisations: "
+        + describe_loops(cfg, [(t[4], n_it) for t in tasks])
+        + f"; Sec. 4 screen {list(cfg['adaptive']['screen_pixels'])} px per realisation"
+    )
+    with TaskRunner(n_workers, scheduler) as runner:
+        out = runner.map(
+            k3_task,
+            tasks,
+            report,
+            lambda r: f"k3 loop at {r[1]:.3f} arcsec, realisation {r[0]}",
+        )
+    return make_k3_dataset(fits, {(r[0], r[1]): r[2] for r in out}, cfg, fits_path)
+
+
+def run_scenario_runs(
+    system_path: str | os.PathLike,
+    bank_path: str | os.PathLike,
+    fits_path: str | os.PathLike,
+    k3_path: str | os.PathLike,
+    cfg: Mapping,
+    scenarios: Sequence[Scenario],
+    n_workers: int = 1,
+    report: Callable[[str], None] | None = None,
+) -> tuple[dict, dict, dict[str, float]]:
+    """Every scenario in both modes for every realisation of ``realizations.adaptive``.
+
+    Returns
+    -------
+    plans : dict
+        ``{(realization, name): ScenarioPlan}``; the initial defocus from a long
+        exposure on the realisation's Sec. 4 screen.
+    runs : dict
+        ``{(realization, name, mode): run_scenario output}``.
+    coefficients : dict
+        ``k3``, ``k3_uncertainty``, ``k3_spread`` (of ``k3.zarr``; NaN spread for a
+        store without it) and ``k2`` (of ``fits.zarr``).
+    """
+    from curvao.pipeline.longexposure import image_grid_size
+
+    report = report or log.info
+    check_adaptive_config(cfg)
+    scheduler = scheduler_settings(cfg)  # a bad TLS setting stops here
+    fits = reference_realization(_open(fits_path))
+    require(fits, fits_path, {**FITS_VARIABLES, "k2": ()}, ordered=False)
+    k3ds = _open(k3_path)
+    require(k3ds, k3_path, {"k3": (), "k3_uncertainty": ()})
+
+    def scalar(ds: xr.Dataset, name: str) -> float:
+        return float(np.asarray(ds[name].values).reshape(())) if name in ds else float("nan")
+
+    coefficients = {
+        "k3": scalar(k3ds, "k3"),
+        "k3_uncertainty": scalar(k3ds, "k3_uncertainty"),
+        "k3_spread": scalar(k3ds, "k3_spread"),
+        "k2": scalar(fits, "k2"),
+    }
+    n_real = realization_count(cfg, "adaptive")
+    ctx = section4_inputs(str(system_path), str(bank_path), cfg)
+    im = cfg["imaging"]
+    initial = sorted({round(sc.initial_seeing, 9) for sc in scenarios})
+    report(
+        f"initial defocus: {n_real} realisations x {len(initial)} initial seeing values = "
+        f"{n_real * len(initial)} long exposures of {im['exposure_iterations']} frames on a "
+        f"{image_grid_size(ctx.system.pupil, float(im['oversampling']))} px pupil grid"
+    )
+    t0 = time.perf_counter()
+    plans = {}
+    for r in range(n_real):
+        for name, p in plan_scenarios(ctx.system_of(r), scenarios, fits, ctx.bank_defocus).items():
+            plans[(r, name)] = p
+    for sc in scenarios:
+        p = plans[(0, sc.name)]
+        eq4 = ", ".join(f"{plans[(r, sc.name)].initial_defocus:.2f}" for r in range(n_real))
+        report(
+            f"{sc.name}: initial seeing {sc.initial_seeing:.3g} arcsec, theta50 {p.theta50:.3f} "
+            f"arcsec (realisation 0), Eq. 4 defocus per realisation {eq4} m, gain {p.gain:g} "
+            f"(g0 at {p.gain_seeing:.3g} arcsec)"
+        )
+    report(f"initial defocus of {len(scenarios)} runs in {time.perf_counter() - t0:.1f} s")
+    tasks = [
+        (str(system_path), str(bank_path), dict(cfg), sc, mode, plans[(r, sc.name)],
+         coefficients["k3"], r)
+        for r in range(n_real)  # realisation by realisation: a worker keeps few screens
+        for sc in scenarios
+        for mode in MODES
+    ]  # fmt: skip
+    per = int(cfg["adaptive"]["iterations_per_seeing"])
+    report(
+        f"{len(scenarios)} scenario runs x {len(MODES)} modes x {n_real} realisations: "
+        + describe_loops(cfg, [(t[5].initial_defocus, len(t[3].steps) * per) for t in tasks])
+        + " (adjusted runs counted at their initial defocus)"
+    )
+    with TaskRunner(n_workers, scheduler) as runner:
+        out = runner.map(
+            scenario_task,
+            tasks,
+            report,
+            lambda r: (
+                f"{r[1]} ({r[2]}, realisation {r[0]}): final average Strehl "
+                f"{r[3]['strehl_running'][-1]:.3f}"
+            ),
+        )
+    return plans, {(r[0], r[1], r[2]): r[3] for r in out}, coefficients
+
+
+def run_adaptive_stage(
+    system_path: str | os.PathLike,
+    bank_path: str | os.PathLike,
+    fits_path: str | os.PathLike,
+    k3_path: str | os.PathLike,
+    cfg: Mapping,
+    n_workers: int = 1,
+    report: Callable[[str], None] | None = None,
+) -> xr.Dataset:
+    """Every scenario in both modes and every realisation, and the scenario dataset."""
+    scenarios = expand_scenarios(cfg)
+    plans, runs, c = run_scenario_runs(
+        system_path, bank_path, fits_path, k3_path, cfg, scenarios, n_workers, report
+    )
+    return make_adaptive_dataset(
+        scenarios, plans, runs, cfg, c["k3"], c["k3_uncertainty"], c["k2"], c["k3_spread"]
+    )

@@ -1,0 +1,1 @@
+"""The curvature wavefront sensor: Fresnel propagation, the sensor, photon noise."""

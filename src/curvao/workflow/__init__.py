@@ -1,0 +1,1 @@
+"""What curvao adds to Snakemake: start-up hooks and the rule scripts' common start."""
