@@ -73,7 +73,7 @@ def test_headline_numbers_from_the_stores(cfg, tmp_path):
     assert got["l0_0.2"] == "0.25 +- 0.07 (n = 2)"
     assert got["l0_1.4"] == "-"  # not a seeing of this run
     assert got["strehl_0.8_opt"] == "0.480 +- 0.028 (n = 2)"
-    assert got["k2"] == "0.700 +- 0.020; spread 0.050 (n = 2)"
+    assert got["k2"] == "0.700 +- 0.020; spread 0.05 (n = 2)"
     assert got["k3"] == "-" and got["fig4"] == "-"  # no k3 or adaptive store
     table = markdown_table({"run": tmp_path, "again": tmp_path}).splitlines()
     assert table[0] == "| quantity | paper | run | again |"

@@ -118,11 +118,11 @@ def _title(sweep: xr.Dataset) -> str:
     sizes = [sweep.sizes[d] for d in ("seeing", "defocus", "gain") if d in sweep.sizes]
     if len(sizes) == 3:
         parts.append(f"grid {sizes[0]} × {sizes[1]} × {sizes[2]} (seeing × l × g)")
+    if "realization" in sweep.dims:
+        parts.append(f"{sweep.sizes['realization']} realisations")
     title = "Defocus distance versus seeing (paper Fig. 2)"
     if parts:
-        title += ": " + ", ".join(parts)
-    if "realization" in sweep.dims:
-        title += f"; {sweep.sizes['realization']} realisations"
+        title += "\n" + ", ".join(parts)
     if "done" in sweep.variables:
         done_da = sweep["done"]
         if "realization" in done_da.dims:  # realisations > 0 run a window only
@@ -201,7 +201,7 @@ def plot_fig2(sweep: xr.Dataset, fits: xr.Dataset) -> Figure:
 
     k2 = format_plus_minus(_scalar(fits, "k2"), _scalar(fits, "k2_uncertainty"))
     if "k2_spread" in fits and math.isfinite(_scalar(fits, "k2_spread")):
-        k2 += f", sd {_scalar(fits, 'k2_spread'):.3f} over realisations"
+        k2 += f", sd {_scalar(fits, 'k2_spread'):.2g} over realisations"
     handles: list[Line2D] = []
 
     # Triangles: best defocus per seeing.
@@ -269,7 +269,7 @@ def plot_fig2(sweep: xr.Dataset, fits: xr.Dataset) -> Figure:
             ax.set_xlim(float(x[0]) - pad, float(x[-1]) + pad)
     for ax in (ax_s, ax_l):
         ax.grid(True, alpha=0.3)
-    fig.legend(handles=handles, loc="outside lower center", ncol=3, fontsize=9, frameon=False)
+    fig.legend(handles=handles, loc="outside lower center", ncol=2, fontsize=9, frameon=False)
     fig.suptitle(_title(sweep), fontsize=11)
     return fig
 

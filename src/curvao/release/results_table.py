@@ -129,7 +129,7 @@ def _fit_text(ds: xr.Dataset, name: str) -> str:
     spread = float(ds[f"{name}_spread"].values) if f"{name}_spread" in ds else float("nan")
     n = int(ds.sizes.get("realization", 1))
     if np.isfinite(spread):
-        text += f"; spread {spread:.3f} (n = {n})"
+        text += f"; spread {spread:.2g} (n = {n})"
     return text
 
 
