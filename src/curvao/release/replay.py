@@ -203,6 +203,15 @@ def replay_k3(
     return [ReplayedSeries(**lp) for lp in doc["loops"]], bool(doc["exact"])
 
 
+def _run_setup(run_dir: Path) -> tuple[dict, Path]:
+    """The run's validated configuration, and its FFTW plans (used here unless
+    ``CURVAO_FFTW_WISDOM`` is set)."""
+    wisdom = run_dir / "fftw-wisdom.json"
+    if wisdom.exists() and "CURVAO_FFTW_WISDOM" not in os.environ:
+        os.environ["CURVAO_FFTW_WISDOM"] = str(wisdom)
+    return validate_config(load_config(REPO_CONFIG, run_dir / "config.yaml")), wisdom
+
+
 def replay_in_process(
     run_dir: str | Path,
     tasks: int = 2,
@@ -241,10 +250,7 @@ def replay_in_process(
     from curvao.system import System, for_realization, make_system_dataset
 
     run_dir = Path(run_dir)
-    wisdom = run_dir / "fftw-wisdom.json"
-    if wisdom.exists() and "CURVAO_FFTW_WISDOM" not in os.environ:
-        os.environ["CURVAO_FFTW_WISDOM"] = str(wisdom)
-    cfg = validate_config(load_config(REPO_CONFIG, run_dir / "config.yaml"))
+    cfg, wisdom = _run_setup(run_dir)
     sweep = open_store(run_dir / "sweep.zarr" if sweep is None else sweep).load()
     if gains_per_task < 4:
         raise ValueError(f"gains_per_task must be >= 4 (lockstep GEMM rows): {gains_per_task}")
@@ -329,10 +335,7 @@ def replay_k3_in_process(
     from curvao.system import System, make_system_dataset
 
     run_dir = Path(run_dir)
-    wisdom = run_dir / "fftw-wisdom.json"
-    if wisdom.exists() and "CURVAO_FFTW_WISDOM" not in os.environ:
-        os.environ["CURVAO_FFTW_WISDOM"] = str(wisdom)
-    cfg = validate_config(load_config(REPO_CONFIG, run_dir / "config.yaml"))
+    cfg, wisdom = _run_setup(run_dir)
     store = open_store(run_dir / "k3.zarr" if k3 is None else k3).load()
     l0 = np.asarray(store["l0"].values, dtype=float)
     g0 = np.asarray(store["g0"].values, dtype=float)
