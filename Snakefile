@@ -16,7 +16,7 @@ from snakemake_interface_executor_plugins.settings import ExecMode
 from curvao.config import (
     ConfigError,
     defocus_label,
-    defocus_values,
+    parse_settings,
     stage_hash,
     validate_config,
 )
@@ -33,11 +33,15 @@ try:
 except ConfigError as err:
     raise WorkflowError(f"invalid curvao configuration: {err}") from None
 
+# The validated configuration, parsed once, for the library functions called here and in
+# the rules (the rule scripts parse their own, curvao.workflow.rulescript.rule_settings).
+SETTINGS = parse_settings(config, validate=False)
+
 # Each rule takes the hash of the configuration sections its stage depends on as a
 # parameter, so Snakemake reruns exactly the stages whose inputs changed.
 HASH = {stage: stage_hash(config, stage) for stage in ("system", "calibration", "bank", "sweep", "longexposure", "fits", "k3", "adaptive", "magnitude_scan")}
-DEFOCUS_LABELS = [defocus_label(value) for value in defocus_values(config)]
-FRESNEL_GRIDS = sorted(set(fresnel_grids(config).values()))
+DEFOCUS_LABELS = [defocus_label(value) for value in SETTINGS.bank.defocus_m]
+FRESNEL_GRIDS = sorted(set(fresnel_grids(SETTINGS).values()))
 
 
 # Stores that differ from their checksums, or have none, are named when Snakemake starts

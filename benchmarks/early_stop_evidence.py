@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from curvao.config import load_config, sweep_axes
+from curvao.config import load_settings
 from curvao.control.bank import make_bank_entry
 from curvao.pipeline.loop_runs import run_loops
 from curvao.system import System, make_system_dataset
@@ -49,12 +49,12 @@ def main() -> int:
     p.add_argument("pairs", nargs="+", help="DEFOCUS:SEEING, e.g. 0.1:0.8")
     p.add_argument("--config", action="append", help="config files (default: config.yaml)")
     args = p.parse_args()
-    cfg = load_config(*(args.config or [REPO / "config" / "config.yaml"]))
-    system = System.from_dataset(make_system_dataset(cfg), cfg)
-    gains = sweep_axes(cfg)[2]
+    settings = load_settings(*(args.config or [REPO / "config" / "config.yaml"]))
+    system = System.from_dataset(make_system_dataset(settings), settings)
+    gains = settings.sweep.axes()[2]
     for pair in args.pairs:
         defocus, seeing = (float(v) for v in pair.split(":"))
-        cmat = make_bank_entry(system, cfg, defocus)["command_matrix"].values
+        cmat = make_bank_entry(system, settings, defocus)["command_matrix"].values
         for g, res in zip(gains, run_loops(system, cmat, seeing, defocus, gains), strict=True):
             ratio = res.residual_rms / res.turbulence_rms
             row = {

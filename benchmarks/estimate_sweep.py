@@ -30,7 +30,7 @@ import time
 from pathlib import Path
 
 from curvao.compute.fft import FFTProbe
-from curvao.config import load_config, sweep_axes
+from curvao.config import load_settings
 from curvao.control.bank import make_bank_entry
 from curvao.pipeline.loop_runs import run_loops
 from curvao.system import System, make_system_dataset
@@ -45,18 +45,17 @@ def main() -> int:
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--json", help="also write the result to this file")
     args = p.parse_args()
-    cfg = load_config(*(args.config or [REPO / "config" / "config.yaml"]))
-    system = System.from_dataset(make_system_dataset(cfg), cfg)
-    seeing, defocus, gains = sweep_axes(cfg)
-    n_it = int(cfg["loop"]["iterations"])
+    settings = load_settings(*(args.config or [REPO / "config" / "config.yaml"]))
+    system = System.from_dataset(make_system_dataset(settings), settings)
+    seeing, defocus, gains = settings.sweep.axes()
+    n_it = settings.loop.iterations
     rows = []
     total = floor = 0.0
     for d in defocus:
         d = float(d)
-        cmat = make_bank_entry(system, cfg, d)["command_matrix"].values
+        cmat = make_bank_entry(system, settings, d)["command_matrix"].values
         sensor = system.sensor(d)
-        abort = cfg["sweep"].get("abort_ratio")
-        kw = dict(sensor=sensor, abort_ratio=None if abort is None else float(abort))
+        kw = dict(sensor=sensor, abort_ratio=settings.sweep.abort_ratio)
         run_loops(system, cmat, 0.8, d, gains, iterations=20, **kw)
         probe = FFTProbe(sensor.fft_engine, every=max(args.iterations // 10, 1))
         t0 = time.perf_counter()

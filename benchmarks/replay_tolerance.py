@@ -27,18 +27,18 @@ COMPARED = ("strehl", "residual_rms", "dm_phase_variance")
 def run_one(out: str) -> None:
     import numpy as np
 
-    from curvao.config import load_config
+    from curvao.config import load_settings
     from curvao.control.bank import make_bank_entry
     from curvao.pipeline.loop_runs import run_loops
     from curvao.pipeline.sweep import loop_summary
     from curvao.system import System, make_system_dataset
 
-    cfg = load_config(Path(__file__).resolve().parents[1] / "config" / "config.yaml")
-    ds = make_system_dataset(cfg)
-    system = System.from_dataset(ds, cfg)
+    settings = load_settings(Path(__file__).resolve().parents[1] / "config" / "config.yaml")
+    ds = make_system_dataset(settings)
+    system = System.from_dataset(ds, settings)
     result = {}
     for seeing, defocus in CASES:
-        cmat = np.asarray(make_bank_entry(ds, cfg, defocus)["command_matrix"].values)
+        cmat = np.asarray(make_bank_entry(ds, settings, defocus)["command_matrix"].values)
         loops = run_loops(system, cmat, seeing, defocus, GAINS, abort_ratio=10.0)
         result[f"{seeing} {defocus}"] = [
             {k: float(v) for k, v in loop_summary(r, 1.0).items()} for r in loops

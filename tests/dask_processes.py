@@ -16,16 +16,17 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
 from pathlib import Path
 from types import SimpleNamespace
 
 import xarray as xr
 
-from curvao.config import config_hash
+from curvao.config import Settings
 from curvao.pipeline.sweep import run_sweep
 from curvao.pipeline.sweep_store import finalize, store_hash
+from paper_system import as_settings
 
 STARTUP_S = 30  # limit for the scheduler file and for the workers to connect
 ONE_THREAD = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
@@ -183,20 +184,26 @@ def running_cluster(
 
 
 def assert_matches_local_run(
-    root: Path, cfg: dict, remote: dict, work: Path, folder: Path, n_workers: int = 2
+    root: Path,
+    cfg: Mapping | Settings,
+    remote: Mapping | Settings,
+    work: Path,
+    folder: Path,
+    n_workers: int = 2,
 ) -> None:
     """The sweep store of the finished work store ``work`` (run with configuration
     ``remote`` on a cluster) equals, bit for bit, a LocalCluster run of ``cfg`` (same
     system and bank stores in ``root``, ``n_workers`` workers), but for ``created_utc``
-    and ``config_hash``."""
+    and ``config_hash``. Either may be a mapping or its settings."""
+    settings, remote = as_settings(cfg), as_settings(remote)
     ref_work = folder / "local_work.zarr"
     system, bank = root / "system.zarr", root / "bank.zarr"
-    assert run_sweep(system, bank, cfg, ref_work, n_workers=n_workers).all()
-    ref = finalize(ref_work, folder / "local.zarr", cfg).load()
+    assert run_sweep(system, bank, settings, ref_work, n_workers=n_workers).all()
+    ref = finalize(ref_work, folder / "local.zarr", settings).load()
     got = finalize(work, folder / "cluster.zarr", remote).load()
     # the configuration hash differs by where the tasks ran; the stage hash not
-    assert got.attrs["config_hash"] == config_hash(remote) != ref.attrs["config_hash"]
-    assert got.attrs["stage_hash"] == ref.attrs["stage_hash"] == store_hash(cfg)
+    assert got.attrs["config_hash"] == remote.config_hash != ref.attrs["config_hash"]
+    assert got.attrs["stage_hash"] == ref.attrs["stage_hash"] == store_hash(settings)
     unstamped = {"created_utc": None, "config_hash": None}
     xr.testing.assert_identical(got.assign_attrs(unstamped), ref.assign_attrs(unstamped))
     for name in ("strehl", "residual_rms", "dm_phase_variance"):

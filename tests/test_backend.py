@@ -27,4 +27,4 @@ def test_gpu_without_cupy_says_how_to_install():
     with pytest.raises(ImportError, match=r"pip install -e \"\.\[gpu\]\""):
         array_module("gpu")
     with pytest.raises(ImportError, match="needs CuPy"):
-        System.from_dataset(None, {}, device="gpu")
+        System.from_dataset(None, None, device="gpu")

@@ -5,10 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from curvao.config import defocus_values
 from curvao.control.bank import make_bank_entry
 from curvao.control.interaction import command_matrix, interaction_matrix
-from paper_system import paper_config, paper_system
+from paper_system import paper_settings, paper_system
 
 
 def test_filtered_pseudo_inverse_drops_small_singular_values():
@@ -42,9 +41,9 @@ def test_uncalibratable_actuator_is_refused():
 @pytest.mark.parametrize("defocus", [0.1, 0.6, 1.8, 3.0])
 def test_command_matrix_inverts_at_bank_defocus(defocus):
     """The paper's system is calibratable across the bank: CM IM = projector on kept modes."""
-    cfg = paper_config()
-    assert np.any(np.isclose(defocus_values(cfg), defocus))
-    entry = make_bank_entry(paper_system(), cfg, defocus)
+    settings = paper_settings()
+    assert np.any(np.isclose(settings.bank.defocus_values(), defocus))
+    entry = make_bank_entry(paper_system(), settings, defocus)
     imat = entry["interaction_matrix"].values
     cmat = entry["command_matrix"].values
     kept = int(entry["modes_kept"])
@@ -60,10 +59,10 @@ def test_command_matrix_inverts_at_bank_defocus(defocus):
 
 
 def test_fresnel_grids_match_the_system_sensors():
-    """fresnel_grids(cfg), from the configuration alone, gives each bank sensor's grid."""
+    """fresnel_grids(settings), from the settings alone, gives each bank sensor's grid."""
     from curvao.system import fresnel_grids
 
-    grids = fresnel_grids(paper_config())
+    grids = fresnel_grids(paper_settings())
     assert len(grids) == 30 and grids[0.1] == 640 and grids[3.0] == 384
     system = paper_system()
     for defocus in (0.1, 0.3, 1.8):

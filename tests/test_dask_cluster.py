@@ -16,10 +16,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from curvao.config import load_config, sweep_axes
+from curvao.config import load_config
 from curvao.pipeline.sweep import run_sweep
 from dask_processes import assert_matches_local_run, running_cluster
-from paper_system import write_system_and_bank
+from paper_system import as_settings, write_system_and_bank
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -45,8 +45,13 @@ def dask_cluster(tmp_path, monkeypatch):
 def test_sweep_survives_a_killed_worker_and_matches_a_local_run(stores, dask_cluster, tmp_path):
     cfg, root = stores
     # every task of every realisation (the window of one step each side covers the grid)
-    n_tasks = cfg["realizations"]["count"] * int(np.prod([a.size for a in sweep_axes(cfg)[:2]]))
-    remote = {**cfg, "sweep": {**cfg["sweep"], "scheduler_address": dask_cluster.address}}
+    settings = as_settings(cfg)
+    n_tasks = settings.realizations.count * int(
+        np.prod([a.size for a in settings.sweep.axes()[:2]])
+    )
+    remote = as_settings(
+        {**cfg, "sweep": {**cfg["sweep"], "scheduler_address": dask_cluster.address}}
+    )
     probe = dask_cluster.probe
 
     # the workers are checked first: stores they cannot see stop the sweep before any task

@@ -32,7 +32,7 @@ import zarr
 
 from curvao import store
 from curvao.cli import main
-from curvao.config import defocus_label, defocus_values, load_config
+from curvao.config import Settings, defocus_label, load_settings
 from curvao.control.bank import make_bank_entry
 from paper_system import write_system_and_bank
 
@@ -42,12 +42,12 @@ CONFIGS = ["--config", str(REPO / "config/config.yaml"), "--config", str(TEST_CO
 
 
 @pytest.fixture(scope="module")
-def cfg() -> dict:
-    return load_config(REPO / "config" / "config.yaml", TEST_CONFIG)
+def settings() -> Settings:
+    return load_settings(REPO / "config" / "config.yaml", TEST_CONFIG)
 
 
 @pytest.fixture(scope="module")
-def prepared(cfg, tmp_path_factory) -> Path:
+def prepared(settings, tmp_path_factory) -> Path:
     """A working directory holding what Snakemake makes up to the bank, written once.
 
     The stores of rules ``system``, ``fft_plans``, ``bank_entry`` and ``bank``, in that
@@ -56,11 +56,11 @@ def prepared(cfg, tmp_path_factory) -> Path:
     """
     workdir = tmp_path_factory.mktemp("prepared")
     results = workdir / "results"
-    system = write_system_and_bank(cfg, results)  # system.zarr, bank.zarr
+    system = write_system_and_bank(settings, results)  # system.zarr, bank.zarr
     (results / "fft_plans.json").write_text(json.dumps({"grids": []}))
-    for value in defocus_values(cfg):
-        entry = make_bank_entry(system, cfg, float(value))
-        entry.attrs.update(store.provenance(cfg, "calibration"))
+    for value in settings.bank.defocus_m:
+        entry = make_bank_entry(system, settings, value)
+        entry.attrs.update(store.provenance(settings, "calibration"))
         store.write_store(entry, results / "bank" / f"defocus_{defocus_label(value)}.zarr")
     os.utime(results / "bank.zarr")  # newer than the entries
     return workdir
@@ -181,11 +181,11 @@ def test_store_without_checksums_is_refused_for_computation_and_warned_in_show(r
     assert "warning" in captured.err and "Rebuild it" in captured.err
 
 
-def test_show_of_a_work_store_warns_of_nothing(cfg, tmp_path, capsys):
+def test_show_of_a_work_store_warns_of_nothing(settings, tmp_path, capsys):
     from curvao.pipeline.sweep_store import open_or_create_work_store
 
     work = tmp_path / "results" / "work" / "sweep.zarr"
-    open_or_create_work_store(work, cfg)
+    open_or_create_work_store(work, settings)
     assert main(["show", str(work)]) == 0
     captured = capsys.readouterr()
     assert "integrity: not checked" in captured.out and "is a work store" in captured.out

@@ -18,7 +18,7 @@ import pytest
 import xarray as xr
 
 from curvao import store
-from curvao.config import load_config
+from curvao.config import Settings, load_settings
 from curvao.plots.sweep_figures import (
     FIG2_FITS_VARIABLES,
     format_plus_minus,
@@ -34,11 +34,11 @@ GAIN = {"units": "1", "long_name": "integrator gain"}
 
 
 @pytest.fixture(scope="module")
-def cfg() -> dict:
-    return load_config(REPO / "config" / "config.yaml", REPO / "config" / "test.yaml")
+def settings() -> Settings:
+    return load_settings(REPO / "config" / "config.yaml", REPO / "config" / "test.yaml")
 
 
-def synthetic_sweep(cfg: dict, n_seeing: int = 7) -> xr.Dataset:
+def synthetic_sweep(settings: Settings, n_seeing: int = 7) -> xr.Dataset:
     """A sweep store with a made-up smooth Strehl surface (not physics)."""
     seeing = np.round(np.linspace(0.2, 1.4, n_seeing), 9)
     defocus = np.round(np.arange(1, 19) * 0.1, 9)
@@ -64,7 +64,7 @@ def synthetic_sweep(cfg: dict, n_seeing: int = 7) -> xr.Dataset:
             "gain": ("gain", gain, GAIN),
         },
     )  # fmt: skip
-    ds.attrs.update(store.provenance(cfg, "all"))
+    ds.attrs.update(store.provenance(settings, "all"))
     ds.attrs.update(
         iterations=3000,
         discard_iterations=50,
@@ -121,8 +121,8 @@ def synthetic_fits(sweep: xr.Dataset, k2: float = 0.68, k2_unc: float = 0.07) ->
 
 
 @pytest.fixture
-def stores(cfg):
-    sweep = synthetic_sweep(cfg)
+def stores(settings):
+    sweep = synthetic_sweep(settings)
     return sweep, synthetic_fits(sweep)
 
 
@@ -253,10 +253,10 @@ def test_missing_variable_is_a_clear_error(stores):
         plot_fig2(sweep, fits.drop_vars("strehl_eq4"))
 
 
-def test_mismatched_seeing_grid_is_a_clear_error(cfg, stores):
+def test_mismatched_seeing_grid_is_a_clear_error(settings, stores):
     _, fits = stores
     with pytest.raises(ValueError, match="disagree on the seeing grid"):
-        plot_fig2(synthetic_sweep(cfg, n_seeing=5), fits)
+        plot_fig2(synthetic_sweep(settings, n_seeing=5), fits)
 
 
 @pytest.mark.parametrize(
@@ -268,7 +268,7 @@ def test_format_plus_minus(value, unc, text):
     assert format_plus_minus(value, unc) == text
 
 
-def test_fig2_rule(cfg, stores, tmp_path):
+def test_fig2_rule(stores, tmp_path):
     """The rule reads the stores and writes both files (only rule fig2 may run)."""
     sweep, fits = stores
     store.write_store(sweep, tmp_path / "results" / "sweep.zarr")

@@ -26,6 +26,7 @@ from curvao.pipeline import adaptive_store, scenarios
 from curvao.plots.adaptive_figures import plot_fig3, plot_scenario_figure
 from curvao.plots.sweep_figures import format_plus_minus
 from curvao.store import provenance, write_store
+from paper_system import as_settings
 
 REPO = Path(__file__).resolve().parents[1]
 TEST_CONFIG = REPO / "config" / "test.yaml"
@@ -39,7 +40,8 @@ def cfg() -> dict:
 def synthetic_store(cfg: dict, recording: bool = False) -> xr.Dataset:
     """An adaptive store with made-up series for every configured scenario."""
     c = copy.deepcopy(cfg)
-    runs_cfg = scenarios.expand_scenarios(c)
+    settings = as_settings(c)
+    runs_cfg = scenarios.expand_scenarios(settings)
     if recording:
         rec = ((0.0, 120.0, 240.0, 360.0), (0.5, 0.7, 0.6, 0.9))
         runs_cfg = [
@@ -66,8 +68,10 @@ def synthetic_store(cfg: dict, recording: bool = False) -> xr.Dataset:
                 "residual_rms": np.ones(n),
                 "switches": int(mode == "adjusted"),
             }
-    ds = adaptive_store.make_adaptive_dataset(runs_cfg, plans, runs, c, 1.23, 0.08, 0.7, 0.05)
-    ds.attrs.update(provenance(c, "adaptive"))
+    ds = adaptive_store.make_adaptive_dataset(
+        runs_cfg, plans, runs, settings, 1.23, 0.08, 0.7, 0.05
+    )
+    ds.attrs.update(provenance(settings, "adaptive"))
     return ds
 
 

@@ -15,7 +15,7 @@ import pytest
 import xarray as xr
 
 from curvao import store
-from curvao.config import load_config
+from curvao.config import Settings, load_settings
 from curvao.control.bank import snap
 from curvao.optics import seeing_limited
 from curvao.pipeline.defocus_law import eq4_abscissa, fit_through_origin, make_fits_dataset
@@ -31,8 +31,8 @@ L_TRUE = np.array([0.2, 0.4, 0.5, 0.7, 0.9])
 
 
 @pytest.fixture(scope="module")
-def paper_cfg() -> dict:
-    return load_config(REPO / "config" / "config.yaml")
+def settings() -> Settings:
+    return load_settings(REPO / "config" / "config.yaml")
 
 
 def synthetic_sweep(l_true=L_TRUE, seeing=SEEING) -> xr.Dataset:
@@ -108,7 +108,7 @@ def test_fit_through_origin_edge_cases():
 # ------------------------------------------------------------------------------------------
 
 
-def test_eq4_abscissa_hand_check_for_the_paper(paper_cfg):
+def test_eq4_abscissa_hand_check_for_the_paper(settings):
     # (1.65 / 0.7)^(1/5) = 1.187072; f = 60 x 7.9 = 474 m; f^2 sqrt(80) / 7.9 = 254 375 m;
     # times 1 arcsec = 4.848137e-6 rad: 1.46395 m
     x1 = eq4_abscissa(ARCSEC, 1.65e-6, 0.7e-6, 474.0, 80, 7.9)
@@ -193,19 +193,19 @@ def test_constant_defocus_curves():
 # ------------------------------------------------------------------------------------------
 
 
-def _theta50_for(l_target, cfg, k2):
+def _theta50_for(l_target, settings, k2):
     """theta50 [arcsec] whose Eq. 4 defocus is l_target for a given k2."""
     unit = eq4_abscissa(ARCSEC, 1.65e-6, 0.7e-6, 60 * 7.9, 80, 7.9)
-    assert cfg["telescope"]["focal_ratio"] == 60 and sum(cfg["wfs"]["rings"]) == 80
+    assert settings.telescope.focal_ratio == 60 and settings.wfs.n_subapertures == 80
     return np.asarray(l_target) / (k2 * unit)
 
 
-def test_make_fits_dataset_on_a_consistent_synthetic_case(paper_cfg):
+def test_make_fits_dataset_on_a_consistent_synthetic_case(settings):
     # theta50 chosen so that l0 = 0.7 x abscissa exactly: k2 = 0.7 with zero error, the
     # Eq. 4 defocus is l0 and its Strehl the optimum (seeing 0.4": the NaN cell costs 0.001)
     sweep = synthetic_sweep()
-    le = synthetic_longexposure(_theta50_for(L_TRUE, paper_cfg, 0.7))
-    ds = make_fits_dataset(sweep, le, paper_cfg).isel(realization=0)
+    le = synthetic_longexposure(_theta50_for(L_TRUE, settings, 0.7))
+    ds = make_fits_dataset(sweep, le, settings).isel(realization=0)
     assert float(ds["k2"]) == pytest.approx(0.7, rel=1e-12)
     assert float(ds["k2_uncertainty"]) == pytest.approx(0.0, abs=1e-12)
     np.testing.assert_allclose(ds["defocus_eq4"], L_TRUE, atol=1e-12)
@@ -225,7 +225,7 @@ def test_make_fits_dataset_on_a_consistent_synthetic_case(paper_cfg):
     l_true = snap(0.6 * x + rng.normal(0, 0.05, x.size), DEFOCUS)
     sweep = synthetic_sweep(l_true, seeing)
     sweep["strehl"][7] = np.nan
-    ds = make_fits_dataset(sweep, synthetic_longexposure(theta, seeing), paper_cfg)
+    ds = make_fits_dataset(sweep, synthetic_longexposure(theta, seeing), settings)
     ds = ds.isel(realization=0)
     keep = np.arange(22) != 7
     k_ref = np.sum(x[keep] * l_true[keep]) / np.sum(x[keep] ** 2)
@@ -236,48 +236,46 @@ def test_make_fits_dataset_on_a_consistent_synthetic_case(paper_cfg):
     assert np.isnan(ds["strehl_eq4"][7])
 
 
-def _write(ds: xr.Dataset, path: Path, cfg: dict, stage: str) -> xr.Dataset:
+def _write(ds: xr.Dataset, path: Path, settings: Settings, stage: str) -> xr.Dataset:
     ds = ds.copy()
-    ds.attrs.update(store.provenance(cfg, stage))
+    ds.attrs.update(store.provenance(settings, stage))
     store.write_store(ds, path)
     return store.open_store(path)
 
 
-def test_malformed_input_stores_give_clear_errors(tmp_path, paper_cfg):
+def test_malformed_input_stores_give_clear_errors(tmp_path, settings):
     sweep = synthetic_sweep()
-    theta = _theta50_for(L_TRUE, paper_cfg, 0.7)
-    good_le = _write(
-        synthetic_longexposure(theta), tmp_path / "longexposure.zarr", paper_cfg, "all"
-    )
+    theta = _theta50_for(L_TRUE, settings, 0.7)
+    good_le = _write(synthetic_longexposure(theta), tmp_path / "longexposure.zarr", settings, "all")
 
     missing = tmp_path / "sweep_missing.zarr"
-    bad = _write(sweep.rename({"strehl": "strehl_ratio"}), missing, paper_cfg, "all")
+    bad = _write(sweep.rename({"strehl": "strehl_ratio"}), missing, settings, "all")
     with pytest.raises(ValueError, match=r"sweep_missing\.zarr: variable 'strehl' is missing"):
-        make_fits_dataset(bad, good_le, paper_cfg, sweep_path=missing)
+        make_fits_dataset(bad, good_le, settings, sweep_path=missing)
 
     wrong = tmp_path / "sweep_dims.zarr"
-    bad = _write(sweep.assign(strehl=sweep["strehl"].max("gain")), wrong, paper_cfg, "all")
+    bad = _write(sweep.assign(strehl=sweep["strehl"].max("gain")), wrong, settings, "all")
     with pytest.raises(ValueError, match=r"sweep_dims\.zarr: variable 'strehl' has dims"):
-        make_fits_dataset(bad, good_le, paper_cfg, sweep_path=wrong)
+        make_fits_dataset(bad, good_le, settings, sweep_path=wrong)
 
     le_path = tmp_path / "le_dims.zarr"
     bad_le = synthetic_longexposure(theta).rename({"seeing": "seeing_arcsec"})
-    bad_le = _write(bad_le, le_path, paper_cfg, "all")
+    bad_le = _write(bad_le, le_path, settings, "all")
     with pytest.raises(ValueError, match=r"le_dims\.zarr: variable 'theta50' has dims"):
-        make_fits_dataset(sweep, bad_le, paper_cfg, longexposure_path=le_path)
+        make_fits_dataset(sweep, bad_le, settings, longexposure_path=le_path)
 
     shifted = _write(synthetic_longexposure(theta, SEEING + 0.01), tmp_path / "le_seeing.zarr",
-                     paper_cfg, "all")  # fmt: skip
+                     settings, "all")  # fmt: skip
     with pytest.raises(ValueError, match=r"le_seeing\.zarr: seeing coordinate"):
-        make_fits_dataset(sweep, shifted, paper_cfg, longexposure_path=tmp_path / "le_seeing.zarr")
+        make_fits_dataset(sweep, shifted, settings, longexposure_path=tmp_path / "le_seeing.zarr")
 
     empty = sweep.copy(deep=True)
     empty["strehl"][1:] = np.nan
     with pytest.raises(ValueError, match="at least 2"):
-        make_fits_dataset(empty, good_le, paper_cfg)
+        make_fits_dataset(empty, good_le, settings)
 
 
-def test_realisations_are_fitted_each_and_k2_from_all(paper_cfg):
+def test_realisations_are_fitted_each_and_k2_from_all(settings):
     """Two realisations with l0 on lines of slopes 0.6 and 0.8: each fit recovers its own
     slope, the pooled k2 is the least-squares slope through all points, and the spreads are
     the sample standard deviations over the two."""
@@ -290,7 +288,7 @@ def test_realisations_are_fitted_each_and_k2_from_all(paper_cfg):
     # theta50 of three realisations (the long exposure may hold more than the sweep)
     le = xr.concat([synthetic_longexposure(theta, seeing)] * 3, dim="realization")
     le = le.assign_coords(realization=("realization", [0, 1, 2]))
-    ds = make_fits_dataset(sweep, le, paper_cfg)
+    ds = make_fits_dataset(sweep, le, settings)
     assert ds.sizes["realization"] == 2 and ds["l0"].dims == ("realization", "seeing")
     for r, l0 in enumerate(lines):
         np.testing.assert_allclose(ds["l0"].isel(realization=r), l0)
@@ -308,4 +306,4 @@ def test_realisations_are_fitted_each_and_k2_from_all(paper_cfg):
         assert "units" in ds[name].attrs and "long_name" in ds[name].attrs, name
     # a long exposure lacking a realisation of the sweep is refused, naming it
     with pytest.raises(ValueError, match=r"realisation\(s\) \[1\]"):
-        make_fits_dataset(sweep, le.isel(realization=[0]), paper_cfg)
+        make_fits_dataset(sweep, le.isel(realization=[0]), settings)

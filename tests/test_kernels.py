@@ -49,13 +49,13 @@ def test_compiled_sensor_equals_array_module_sensor(defocus):
 
     system = paper_system()
     g = system.geometry
-    w = system.cfg["wfs"]
-    args = (system.pupil, g["dx"], float(w["wavelength_m"]), g["focal_length"], defocus)
+    w = system.settings.wfs
+    args = (system.pupil, g["dx"], w.wavelength_m, g["focal_length"], defocus)
     kw = dict(
         rings=g["rings"],
         r_inner_m=g["r_inner"],
         r_outer_m=g["r_outer"],
-        outer_collection_radius=float(w["outer_collection_radius"]),
+        outer_collection_radius=w.outer_collection_radius,
     )
     fast = make_curvature_sensor(*args, **kw)
     plain = make_curvature_sensor(*args, **kw, compiled=False)

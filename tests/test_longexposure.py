@@ -24,7 +24,7 @@ import pytest
 import scipy.fft
 
 from curvao import store
-from curvao.config import load_config, sweep_axes
+from curvao.config import Settings, load_settings
 from curvao.optics import focal_plane
 from curvao.optics.pupil import make_annular_pupil
 from curvao.pipeline.longexposure import (
@@ -43,18 +43,18 @@ CONFIGS = (REPO / "config" / "config.yaml", REPO / "config" / "test.yaml")
 
 
 @pytest.fixture(scope="module")
-def cfg() -> dict:
-    return load_config(*CONFIGS)
+def settings() -> Settings:
+    return load_settings(*CONFIGS)
 
 
 @pytest.fixture(scope="module")
-def system_ds(cfg):
-    return make_system_dataset(cfg)
+def system_ds(settings):
+    return make_system_dataset(settings)
 
 
 @pytest.fixture(scope="module")
-def longexp(cfg, system_ds):
-    return make_longexposure_dataset(System.from_dataset(system_ds, cfg), cfg)
+def longexp(settings, system_ds):
+    return make_longexposure_dataset(System.from_dataset(system_ds, settings), settings)
 
 
 def test_exposure_offsets_span_the_screen_without_wrapping():
@@ -102,9 +102,9 @@ def test_recentre_equals_removing_the_tilt_from_the_phases():
     np.testing.assert_allclose(meter((base[0] + tilt)[pupil] - base[0][pupil]), slope, rtol=1e-9)
 
 
-def test_longexposure_dataset_schema(longexp, cfg):
+def test_longexposure_dataset_schema(longexp, settings):
     ds = longexp
-    seeing = sweep_axes(cfg)[0]
+    seeing = settings.sweep.axes()[0]
     np.testing.assert_allclose(ds["seeing"].values, seeing)
     assert ds["image"].dims == ("seeing", "image_y", "image_x")
     assert ds["image"].dtype == np.float32
@@ -113,13 +113,13 @@ def test_longexposure_dataset_schema(longexp, cfg):
     # the full field sums to 1 (unit energy, by Parseval), up to float32 rounding
     np.testing.assert_allclose(ds["image"].sum(("image_y", "image_x")).values, 1.0, atol=1e-5)
     # axis at pixel n // 2, pixel = lambda / (n_fft dx) in arcsec
-    dx = cfg["telescope"]["diameter_m"] / cfg["telescope"]["pupil_pixels"]
-    scale = cfg["loop"]["science_wavelength_m"] / (n_fft * dx) / ARCSEC
+    dx = settings.telescope.diameter_m / settings.telescope.pupil_pixels
+    scale = settings.loop.science_wavelength_m / (n_fft * dx) / ARCSEC
     assert ds["image_x"].values[n_fft // 2] == 0.0
     assert ds["image_x"].values[1] - ds["image_x"].values[0] == pytest.approx(scale, rel=1e-12)
     for name in ("theta50", "theta50_centred", "pointing_x", "pointing_y"):
         assert ds[name].dims == ("realization", "seeing") and ds[name].attrs["units"] == "arcsec"
-    assert ds.sizes["realization"] == cfg["realizations"]["longexposure"]
+    assert ds.sizes["realization"] == settings.realizations.longexposure
     assert ds["theta50_reference"].dims == ("seeing",)
     for name, var in {**ds.data_vars, **ds.coords}.items():
         assert "units" in var.attrs and "long_name" in var.attrs, name
@@ -151,15 +151,15 @@ def test_theta50_grows_with_seeing_and_follows_kolmogorov(longexp):
 
 def test_theta50_on_a_long_screen_matches_kolmogorov():
     """78 pupil crossings average the tilt down: the ensemble value within a few per cent."""
-    cfg = load_config(
+    settings = load_settings(
         *CONFIGS,
         overrides={
             "atmosphere": {"screen_pixels": [64, 4096]},
             "imaging": {"exposure_iterations": 400},
         },
     )
-    system = System.from_dataset(make_system_dataset(cfg), cfg)
-    ds = make_longexposure_dataset(system, cfg, realizations=1).isel(realization=0)
+    system = System.from_dataset(make_system_dataset(settings), settings)
+    ds = make_longexposure_dataset(system, settings, realizations=1).isel(realization=0)
     ratio = (ds["theta50"] / ds["theta50_reference"]).values
     # measured 0.911 and 0.902 (other screens, seeds 0..5: 0.94 .. 1.00 at 0.4", 0.92 .. 0.97
     # at 1.0"); against 0.853 and 0.878 with the 256-column screen of the test config
@@ -170,24 +170,24 @@ def test_theta50_on_a_long_screen_matches_kolmogorov():
     np.testing.assert_allclose(ds["theta50_centred"], ds["theta50"], rtol=0.03)
 
 
-def test_load_system_rejects_malformed_stores(tmp_path, cfg, system_ds):
+def test_load_system_rejects_malformed_stores(tmp_path, settings, system_ds):
     good = system_ds.copy()
-    good.attrs.update(store.provenance(cfg, "system"))
+    good.attrs.update(store.provenance(settings, "system"))
     path = tmp_path / "system.zarr"
     store.write_store(good, path)
-    system = load_system(path, cfg)
-    assert system.screen.shape == tuple(cfg["atmosphere"]["screen_pixels"])
+    system = load_system(path, settings)
+    assert system.screen.shape == settings.atmosphere.screen_pixels
 
     missing = tmp_path / "missing.zarr"
     store.write_store(good.drop_vars("screen"), missing)
     with pytest.raises(ValueError, match=r"missing\.zarr.*'screen' is missing"):
-        load_system(missing, cfg)
+        load_system(missing, settings)
 
     wrong = tmp_path / "wrong.zarr"
     bad = good.assign(pupil=good["pupil"].transpose("x", "y"))
     store.write_store(bad, wrong)
     with pytest.raises(ValueError, match=r"wrong\.zarr: variable 'pupil' has dims \('x', 'y'\)"):
-        load_system(wrong, cfg)
+        load_system(wrong, settings)
 
 
 def test_require_needs_coordinates(system_ds):

@@ -16,11 +16,12 @@ import pytest
 import xarray as xr
 
 from curvao.config import ConfigError, load_config, validate_config
+from curvao.config.settings import Settings, parse_settings
 from curvao.pipeline import magnitude_scan as M
-from curvao.pipeline import scenarios, section4, section4_tasks
+from curvao.pipeline import scenarios, section4_tasks
 from curvao.plots.adaptive_figures import plot_magnitude_scan
 from curvao.store import open_store, provenance, write_store
-from paper_system import write_system_and_bank
+from paper_system import as_settings, paper_settings, write_system_and_bank
 from test_scenarios import synthetic_fits
 
 REPO = Path(__file__).resolve().parents[1]
@@ -30,6 +31,11 @@ TEST_CONFIG = REPO / "config" / "test.yaml"
 @pytest.fixture(scope="module")
 def cfg() -> dict:
     return load_config(REPO / "config" / "config.yaml", TEST_CONFIG)
+
+
+@pytest.fixture(scope="module")
+def settings(cfg) -> Settings:
+    return as_settings(cfg)
 
 
 def _with_scan(cfg: dict, **scan) -> dict:
@@ -53,7 +59,7 @@ def test_bad_scan_settings_name_the_key(cfg, scan, message):
     c = _with_scan(cfg, **scan)
     with pytest.raises(ConfigError, match=message) as info:
         validate_config(c)
-        M.check_magnitude_scan(c)
+        M.check_magnitude_scan(parse_settings(c, validate=False))
     assert "magnitude_scan" in str(info.value)
 
 
@@ -61,17 +67,17 @@ def test_scan_needs_photon_noise_and_may_be_off(cfg):
     c = copy.deepcopy(cfg)
     c["source"]["photon_noise"] = False
     with pytest.raises(ConfigError, match="photon_noise"):
-        M.check_magnitude_scan(c)
-    off = _with_scan(cfg)
-    validate_config(off)
+        M.check_magnitude_scan(as_settings(c))
+    off = as_settings(_with_scan(cfg))
+    assert off.magnitude_scan is None
     M.check_magnitude_scan(off)
     with pytest.raises(ConfigError, match="null"):
         M.scan_scenarios(off)
 
 
-def test_scan_runs_are_the_scenario_at_each_magnitude_and_zero_point(cfg):
-    runs = M.scan_scenarios(cfg)
-    (faint, *_) = (s for s in scenarios.expand_scenarios(cfg) if s.base == "faint")
+def test_scan_runs_are_the_scenario_at_each_magnitude_and_zero_point(cfg, settings):
+    runs = M.scan_scenarios(settings)
+    (faint, *_) = (s for s in scenarios.expand_scenarios(settings) if s.base == "faint")
     scan = cfg["magnitude_scan"]
     assert [(s.zero_point_per, s.magnitude) for s in runs] == [
         (z, float(m)) for z in scan["zero_points"] for m in scan["magnitudes"]
@@ -85,13 +91,15 @@ def test_photon_budget_is_table_1_arithmetic():
     """Star photons per sub-aperture per 200 Hz frame: F0 10^(-0.4 m) T A / rate / N."""
     from curvao.system import System
 
-    paper = load_config(REPO / "config" / "config.yaml")
-    n = sum(paper["wfs"]["rings"])  # 80 sub-apertures, one actuator each
+    paper = paper_settings()
+    n = paper.wfs.n_subapertures  # 80 sub-apertures, one actuator each
+    assert (n, paper.adaptive.rate_hz, paper.loop.rate_hz) == (80, 200.0, 1000.0)
     sys4 = System(
-        cfg=section4.adaptive_config(paper), pupil=np.ones((2, 2), bool),
+        settings=paper, pupil=np.ones((2, 2), bool),
         influence_pupil=np.zeros((n, 4), np.float32), screen=np.zeros((2, 2), np.float32),
+        rate_hz=paper.adaptive.rate_hz,
     )  # fmt: skip
-    r_out, r_in = 7.9 / 2, float(paper["telescope"]["obstruction_m"]) / 2
+    r_out, r_in = 7.9 / 2, paper.telescope.obstruction_m / 2
     area = np.pi * (r_out**2 - r_in**2)
     for m in (5.0, 11.0, 15.0):
         m2, sky_m2 = M.photons_per_subaperture(sys4, m, "m2")
@@ -103,13 +111,13 @@ def test_photon_budget_is_table_1_arithmetic():
     assert 6.2e3 < M.photons_per_subaperture(sys4, 11.0, "aperture")[0] < 6.25e3
     assert 9 < M.photons_per_subaperture(sys4, 18.0, "aperture")[0] < 11
     # sky: 20 mag arcsec^-2 over the field stop, per sub-aperture and image
-    stop = float(paper["wfs"]["field_stop_arcsec"])
+    stop = paper.wfs.field_stop_arcsec
     sky = 1e13 * 1e-8 * 0.25 * area * np.pi * (stop / 2) ** 2 / n / 200 / 2
     assert sky_m2 == pytest.approx(sky, rel=1e-12) and sky_ap == pytest.approx(sky / area)
 
 
 @pytest.fixture(scope="module")
-def scan_store(cfg, tmp_path_factory):
+def scan_store(cfg, settings, tmp_path_factory):
     """The scan of config/test.yaml on a synthetic fits and k3 store."""
     root = tmp_path_factory.mktemp("scan")
     write_system_and_bank(cfg, root)
@@ -119,17 +127,17 @@ def scan_store(cfg, tmp_path_factory):
             "k3": ((), 1.2, {"units": "1", "long_name": "Eq. 5 coefficient"}),
             "k3_uncertainty": ((), 0.1, {"units": "1", "long_name": "its error"}),
         },
-        attrs=provenance(cfg, "k3"),
+        attrs=provenance(settings, "k3"),
     )
     write_store(k3, root / "k3.zarr")
     paths = [root / f"{n}.zarr" for n in ("system", "bank", "fits", "k3")]
-    ds = M.run_magnitude_scan_stage(*paths, cfg)
-    ds.attrs.update(provenance(cfg, "magnitude_scan"))
+    ds = M.run_magnitude_scan_stage(*paths, settings)
+    ds.attrs.update(provenance(settings, "magnitude_scan"))
     write_store(ds, root / "magnitude_scan.zarr")
     return root
 
 
-def test_scan_store(cfg, scan_store):
+def test_scan_store(cfg, settings, scan_store):
     ds = open_store(scan_store / "magnitude_scan.zarr").load()
     scan = cfg["magnitude_scan"]
     n_real = cfg["realizations"]["adaptive"]
@@ -149,7 +157,7 @@ def test_scan_store(cfg, scan_store):
     np.testing.assert_allclose(ds.strehl_final_spread, final.std("realization", ddof=1), rtol=1e-9)
     # the photon coordinate is the loop's own budget; fainter: fewer photons
     paths = (str(scan_store / "system.zarr"), str(scan_store / "bank.zarr"))
-    system = section4_tasks.section4_inputs(*paths, cfg).system
+    system = section4_tasks.section4_inputs(*paths, settings).system
     for z, m in [(z, m) for z in scan["zero_points"] for m in scan["magnitudes"]]:
         expected = M.photons_per_subaperture(system, m, z)[0]
         assert float(ds.photons_per_subaperture.sel(zero_point=z, magnitude=m)) == expected
@@ -158,12 +166,12 @@ def test_scan_store(cfg, scan_store):
     # realisation 1 is that run's, re-run on its own
     run = ds.sel(zero_point="aperture", magnitude=15.0).isel(realization=1)
     assert str(run.run.values) == "faint_scan_aperture_m15"
-    (sc,) = (s for s in M.scan_scenarios(cfg) if s.name == str(run.run.values))
+    (sc,) = (s for s in M.scan_scenarios(settings) if s.name == str(run.run.values))
     plan = scenarios.ScenarioPlan(
         float(ds.gain), float(ds.gain_seeing), float(run.initial_defocus),
         float(run.initial_defocus_eq4), float(run.initial_theta50),
     )  # fmt: skip
-    args = (str(scan_store / "system.zarr"), str(scan_store / "bank.zarr"), cfg, sc)
+    args = (str(scan_store / "system.zarr"), str(scan_store / "bank.zarr"), settings, sc)
     *_, out, _ = section4_tasks.scenario_task(*args, "adjusted", plan, 1.2, 1)
     np.testing.assert_array_equal(out["strehl_running"], run.strehl_running.sel(mode="adjusted"))
     np.testing.assert_array_equal(out["defocus"], run.defocus.sel(mode="adjusted"))

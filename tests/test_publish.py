@@ -58,11 +58,11 @@ def kept_run(tmp_path_factory):
 @pytest.mark.slow
 def test_stores_are_archived_and_a_fresh_workdir_resumes_from_them(kept_run):
     root, dest = kept_run
-    from curvao.config import load_config
+    from curvao.config import load_settings
 
-    cfg = load_config(REPO / "config" / "config.yaml", dest / "config.yaml")
-    targets = publish.part_targets(cfg)
-    finals = publish.final_targets(cfg)
+    settings = load_settings(REPO / "config" / "config.yaml", dest / "config.yaml")
+    targets = publish.part_targets(settings)
+    finals = publish.final_targets(settings)
     ledger = json.loads((dest / "ledger.json").read_text())
     assert sorted(ledger) == sorted(
         [str(Path("parts") / Path(t).relative_to("results")) for t in targets]
@@ -101,16 +101,18 @@ def test_restore_makes_each_store_newer_than_the_ones_before(tmp_path):
 @pytest.mark.slow
 def test_replay_reproduces_published_loops_and_catches_an_altered_value(kept_run, tmp_path):
     _, dest = kept_run
-    from curvao.config import load_config
+    from curvao.config import load_settings
     from curvao.pipeline.sweep_store import merge_parts
 
-    cfg = load_config(REPO / "config" / "config.yaml", dest / "config.yaml")
-    parts = [dest / "parts" / Path(t).relative_to("results") for t in publish.part_targets(cfg)]
+    settings = load_settings(REPO / "config" / "config.yaml", dest / "config.yaml")
+    parts = [
+        dest / "parts" / Path(t).relative_to("results") for t in publish.part_targets(settings)
+    ]
     run_dir = tmp_path / "published"
     run_dir.mkdir()
     shutil.copy2(dest / "config.yaml", run_dir / "config.yaml")
     shutil.copy2(dest / "fftw-wisdom.json", run_dir / "fftw-wisdom.json")
-    sweep = merge_parts(parts, run_dir / "sweep.zarr", cfg).load()
+    sweep = merge_parts(parts, run_dir / "sweep.zarr", settings).load()
     loops, _ = replay_sweep(run_dir, tasks=2, gains_per_task=4, seed=3)
     assert len(loops) == 2 * min(4, sweep.sizes["gain"])
     # the same code on the same machine: every loop bit for bit

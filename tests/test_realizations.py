@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import xarray as xr
 
-from curvao.config import load_config, stage_hash
+from curvao.config import load_config, parse_settings
 from curvao.pipeline import realizations as rz
 from curvao.pipeline.sweep import run_sweep
 from curvao.pipeline.sweep_store import finalize, merge_parts, part_hash, store_hash
@@ -91,11 +91,12 @@ def test_window_depends_only_on_the_stored_values():
 
 def test_realisation_screens_are_independent_and_zero_is_the_system_screen():
     cfg = load_config(REPO / "config/config.yaml", REPO / "config/test.yaml")
-    ds = make_system_dataset(cfg)
+    settings = parse_settings(cfg)
+    ds = make_system_dataset(settings)
     dx = float(ds.attrs["pixel_size_m"])
-    s0 = sec3_screen(cfg, 0, dx).astype(np.float32)
+    s0 = sec3_screen(settings, 0, dx).astype(np.float32)
     np.testing.assert_array_equal(s0, ds["screen"].values)
-    s1, s2 = (sec3_screen(cfg, r, dx) for r in (1, 2))
+    s1, s2 = (sec3_screen(settings, r, dx) for r in (1, 2))
     def small_scales(s):  # mixed second difference: dominated by the pixel scale
         return np.diff(np.diff(s, axis=1), axis=0).ravel()
 
@@ -106,21 +107,27 @@ def test_realisation_screens_are_independent_and_zero_is_the_system_screen():
     # same small-scale statistics: over 20 seeds these variances scatter by 0.8 % (sd)
     d = [np.var(small_scales(s)) for s in (s0, s1, s2)]
     assert max(d) / min(d) < 1.05
+    # (x.npy does not exist: the validation would stop it first)
+    from_file = {**cfg, "atmosphere": {**cfg["atmosphere"], "screen_file": "x.npy"}}
     with pytest.raises(ValueError, match="screen_file"):
-        sec3_screen({**cfg, "atmosphere": {**cfg["atmosphere"], "screen_file": "x.npy"}}, 1, dx)
+        sec3_screen(parse_settings(from_file, validate=False), 1, dx)
 
 
 def test_part_identity():
     cfg = load_config(REPO / "config/config.yaml", REPO / "config/test.yaml")
-    assert part_hash(cfg, 0) == stage_hash(cfg, "sweep")
-    more = {**cfg, "realizations": {**cfg["realizations"], "count": 5, "longexposure": 5}}
+    base = parse_settings(cfg)
+    assert part_hash(base, 0) == base.stage_hash("sweep")
+    more = parse_settings(
+        {**cfg, "realizations": {**cfg["realizations"], "count": 5, "longexposure": 5}}
+    )
     # realisation 0 and any given realisation do not depend on how many there are ...
-    assert part_hash(more, 0) == part_hash(cfg, 0)
-    assert part_hash(more, 1) == part_hash(cfg, 1) != part_hash(cfg, 0)
+    assert part_hash(more, 0) == part_hash(base, 0)
+    assert part_hash(more, 1) == part_hash(base, 1) != part_hash(base, 0)
     # ... the whole store does, and realisations > 0 depend on the window
-    assert store_hash(more) != store_hash(cfg)
-    wider = {**cfg, "realizations": {**cfg["realizations"], "sweep_window": 3}}
-    assert part_hash(wider, 0) == part_hash(cfg, 0) and part_hash(wider, 1) != part_hash(cfg, 1)
+    assert store_hash(more) != store_hash(base)
+    wider = parse_settings({**cfg, "realizations": {**cfg["realizations"], "sweep_window": 3}})
+    assert part_hash(wider, 0) == part_hash(base, 0)
+    assert part_hash(wider, 1) != part_hash(base, 1)
 
 
 @pytest.fixture(scope="module")
@@ -132,15 +139,16 @@ def sweep_runs(tmp_path_factory):
     cfg["sweep"]["defocus_m"] = dict(grid)
     cfg["sweep"]["gain"] = {"start": 0.3, "stop": 0.3, "step": 0.3}
     cfg["realizations"].update(count=2, sweep_window=1, longexposure=2)
+    settings = parse_settings(cfg)
     root = tmp_path_factory.mktemp("realizations")
-    write_system_and_bank(cfg, root)
+    write_system_and_bank(settings, root)
     stores = (root / "system.zarr", root / "bank.zarr")
-    run_sweep(*stores, cfg, root / "w2.zarr", n_workers=2)
-    two = finalize(root / "w2.zarr", root / "s2.zarr", cfg).load()
-    one_cfg = {**cfg, "realizations": {**cfg["realizations"], "count": 1}}
-    run_sweep(*stores, one_cfg, root / "w1.zarr", n_workers=1)
-    one = finalize(root / "w1.zarr", root / "s1.zarr", one_cfg).load()
-    return cfg, root, two, one
+    run_sweep(*stores, settings, root / "w2.zarr", n_workers=2)
+    two = finalize(root / "w2.zarr", root / "s2.zarr", settings).load()
+    one_settings = parse_settings({**cfg, "realizations": {**cfg["realizations"], "count": 1}})
+    run_sweep(*stores, one_settings, root / "w1.zarr", n_workers=1)
+    one = finalize(root / "w1.zarr", root / "s1.zarr", one_settings).load()
+    return settings, root, two, one
 
 
 def test_realisation_zero_keeps_the_single_realisation_numbers(sweep_runs):
@@ -152,7 +160,7 @@ def test_realisation_zero_keeps_the_single_realisation_numbers(sweep_runs):
 
 
 def test_other_realisations_run_their_window_and_differ(sweep_runs):
-    cfg, _, two, _ = sweep_runs
+    settings, _, two, _ = sweep_runs
     done = two["done"].values
     strehl = two["strehl"].values
     n_defocus = two.sizes["defocus"]
@@ -169,11 +177,11 @@ def test_other_realisations_run_their_window_and_differ(sweep_runs):
     # independent screens and noise: realisation 1 differs from realisation 0
     both = done[0] & done[1]
     assert not np.array_equal(strehl[0][both], strehl[1][both])
-    assert two.attrs["realizations"] == 2 and two.attrs["stage_hash"] == store_hash(cfg)
+    assert two.attrs["realizations"] == 2 and two.attrs["stage_hash"] == store_hash(settings)
 
 
 def test_parts_and_a_legacy_realisation_zero_part_merge_to_the_whole(sweep_runs, tmp_path):
-    cfg, root, two, _ = sweep_runs
+    settings, root, two, _ = sweep_runs
     stores = (root / "system.zarr", root / "bank.zarr")
     parts = []
     n_seeing = two.sizes["seeing"]
@@ -184,10 +192,10 @@ def test_parts_and_a_legacy_realisation_zero_part_merge_to_the_whole(sweep_runs,
             if r > 0:
                 reference = np.array([rz.best_index(two["strehl"].values[0, i])])
             run_sweep(
-                *stores, cfg, work, seeing_indices=[i], realizations=[r], reference=reference
+                *stores, settings, work, seeing_indices=[i], realizations=[r], reference=reference
             )
             out = tmp_path / f"p_{r}_{i}.zarr"
-            finalize(work, out, cfg, reference=reference, part=True)
+            finalize(work, out, settings, reference=reference, part=True)
             parts.append(out)
     # realisation 0's part of seeing 0 as stores written before realisations existed:
     # dims (seeing, defocus, gain), no realization_indices
@@ -197,17 +205,17 @@ def test_parts_and_a_legacy_realisation_zero_part_merge_to_the_whole(sweep_runs,
     legacy = new.isel(realization=0, drop=True)
     legacy.attrs.pop("realization_indices")
     write_store(legacy, tmp_path / "legacy.zarr")
-    merged = merge_parts([tmp_path / "legacy.zarr", *parts[1:]], tmp_path / "m.zarr", cfg)
+    merged = merge_parts([tmp_path / "legacy.zarr", *parts[1:]], tmp_path / "m.zarr", settings)
     xr.testing.assert_identical(merged.load().drop_attrs(deep=False), two.drop_attrs(deep=False))
     with pytest.raises(ValueError, match="no part store holds"):
-        merge_parts(parts[:-1], tmp_path / "m2.zarr", cfg)
+        merge_parts(parts[:-1], tmp_path / "m2.zarr", settings)
 
 
 def test_for_realization_swaps_only_the_screen(sweep_runs):
-    cfg, root, _, _ = sweep_runs
+    settings, root, _, _ = sweep_runs
     from curvao.store.schema import load_system
 
-    system = load_system(root / "system.zarr", cfg)
+    system = load_system(root / "system.zarr", settings)
     assert for_realization(system, 0) is system
     other = for_realization(system, 2)
     assert other.pupil is system.pupil and other.influence_pupil is system.influence_pupil

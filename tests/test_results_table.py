@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 import xarray as xr
 
-from curvao.config import load_config
+from curvao.config import load_settings
 from curvao.release.results_table import headline_numbers, markdown_table, mean_spread
 from curvao.store import provenance, write_store
 
@@ -20,8 +20,8 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture(scope="module")
-def cfg() -> dict:
-    return load_config(REPO / "config" / "config.yaml", REPO / "config" / "test.yaml")
+def settings():
+    return load_settings(REPO / "config" / "config.yaml", REPO / "config" / "test.yaml")
 
 
 def test_mean_spread_uses_the_finite_values_and_the_sample_deviation():
@@ -30,7 +30,7 @@ def test_mean_spread_uses_the_finite_values_and_the_sample_deviation():
     assert mean_spread([np.nan, np.nan]) == "-"
 
 
-def _sweep(cfg) -> xr.Dataset:
+def _sweep(settings) -> xr.Dataset:
     seeing = np.array([0.2, 0.8])
     defocus = np.array([0.2, 0.6, 1.1])
     gain = np.array([0.3, 0.6])
@@ -42,10 +42,10 @@ def _sweep(cfg) -> xr.Dataset:
         {"strehl": (("realization", "seeing", "defocus", "gain"), strehl)},
         coords={"realization": [0, 1, 2], "seeing": seeing, "defocus": defocus, "gain": gain},
     )
-    return ds.assign_attrs(provenance(cfg, "sweep"))
+    return ds.assign_attrs(provenance(settings, "sweep"))
 
 
-def _fits(cfg) -> xr.Dataset:
+def _fits(settings) -> xr.Dataset:
     ds = xr.Dataset(
         {
             "l0": (("realization", "seeing"), [[0.2, 0.6], [0.3, 0.7]]),
@@ -56,19 +56,17 @@ def _fits(cfg) -> xr.Dataset:
         },
         coords={"realization": [0, 1], "seeing": [0.2, 0.8]},
     )
-    return ds.assign_attrs(provenance(cfg, "fits"))
+    return ds.assign_attrs(provenance(settings, "fits"))
 
 
-def test_headline_numbers_from_the_stores(cfg, tmp_path):
-    write_store(_sweep(cfg), tmp_path / "sweep.zarr")
-    write_store(_fits(cfg), tmp_path / "fits.zarr")
+def test_headline_numbers_from_the_stores(settings, tmp_path):
+    write_store(_sweep(settings), tmp_path / "sweep.zarr")
+    write_store(_fits(settings), tmp_path / "fits.zarr")
     got = {h.key: h.curvao for h in headline_numbers(tmp_path)}
     # best gain of each realisation that ran the cell
     assert got["strehl_0.2_l0.2"] == "0.940 (n = 1)"
     best = np.array([0.88, 0.86, 0.90])
-    assert got["strehl_0.2_l0.6"] == (
-        f"{best.mean():.3f} +- {best.std(ddof=1):.3f} (n = 3)"
-    )
+    assert got["strehl_0.2_l0.6"] == (f"{best.mean():.3f} +- {best.std(ddof=1):.3f} (n = 3)")
     assert got["strehl_0.2_l1.1"] == "0.820 (n = 1)"
     assert got["l0_0.2"] == "0.25 +- 0.07 (n = 2)"
     assert got["l0_1.4"] == "-"  # not a seeing of this run

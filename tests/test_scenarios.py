@@ -9,6 +9,7 @@ Eq. 4 initial defocus, the dataset layout.
 from __future__ import annotations
 
 import copy
+import dataclasses
 import itertools
 import subprocess
 import sys
@@ -20,12 +21,13 @@ import xarray as xr
 
 from curvao.atmosphere.seeing_files import SeeingFileError
 from curvao.config import ConfigError, defocus_values, load_config, section4_checks, sweep_axes
+from curvao.config.settings import ScenarioSettings, Settings
 from curvao.control.defocus_control import eq5_abscissa
 from curvao.pipeline import k3_calibration, realizations, scenarios, section4, section4_tasks
 from curvao.pipeline.loop_runs import turbulence_sequence
 from curvao.store import open_store, provenance, write_store
 from curvao.units import ARCSEC, seeing_to_r0
-from paper_system import write_system_and_bank
+from paper_system import as_settings, write_system_and_bank
 
 REPO = Path(__file__).resolve().parents[1]
 TEST_CONFIG = REPO / "config" / "test.yaml"
@@ -34,6 +36,11 @@ TEST_CONFIG = REPO / "config" / "test.yaml"
 @pytest.fixture(scope="module")
 def cfg() -> dict:
     return load_config(REPO / "config" / "config.yaml", TEST_CONFIG)
+
+
+@pytest.fixture(scope="module")
+def settings(cfg) -> Settings:
+    return as_settings(cfg)
 
 
 def synthetic_fits(cfg: dict, l0=None, g0=None, k2: float = 0.7) -> xr.Dataset:
@@ -49,7 +56,7 @@ def synthetic_fits(cfg: dict, l0=None, g0=None, k2: float = 0.7) -> xr.Dataset:
         },
         coords={"seeing": ("seeing", seeing, {"units": "arcsec", "long_name": "seeing"})},
     )
-    ds.attrs.update(provenance(cfg, "fits"))
+    ds.attrs.update(provenance(as_settings(cfg), "fits"))
     return ds
 
 
@@ -97,7 +104,7 @@ def test_variance_estimates_are_the_controllers_estimates():
         k3_calibration.variance_estimates(var, 50, 100)
 
 
-def test_k3_dataset_from_synthetic_series(cfg):
+def test_k3_dataset_from_synthetic_series(cfg, settings):
     k3cfg = cfg["adaptive"]["k3"]
     n = int(k3cfg["iterations"])
     l0 = np.array([0.5, np.nan])  # second seeing: no optimum (unfinished sweep)
@@ -116,14 +123,14 @@ def test_k3_dataset_from_synthetic_series(cfg):
     }
     # one finite point is not enough for a fit
     with pytest.raises(ValueError, match="at least 2"):
-        k3_calibration.make_k3_dataset(fits, series, cfg)
+        k3_calibration.make_k3_dataset(fits, series, settings)
     with pytest.raises(ValueError, match="realisation 5"):
-        k3_calibration.make_k3_dataset(fits, {(5, s0): series[(0, s0)]}, cfg)
+        k3_calibration.make_k3_dataset(fits, {(5, s0): series[(0, s0)]}, settings)
     fits2 = synthetic_fits(cfg, l0=[0.5, 1.0])
     var2 = (1.0 / (1.3 * c)) ** (5 / 3)
     for r in range(n_real):  # realisation r: variance var2 (1 + r / 10) at the second seeing
         series[(r, s1)] = {"mirror_variance": np.full(n, var2 * (1 + r / 10)), "strehl": np.ones(n)}
-    ds = k3_calibration.make_k3_dataset(fits2, series, cfg)
+    ds = k3_calibration.make_k3_dataset(fits2, series, settings)
     assert float(ds.k3) == pytest.approx(1.3, rel=0.05)
     assert float(ds.k3_realization[0]) == pytest.approx(1.3, rel=0.01)
     assert ds.attrs["fit_points"] == 2
@@ -147,7 +154,7 @@ def test_k3_dataset_from_synthetic_series(cfg):
 
 def test_seeing_turbulence_rescales_the_same_window(cfg, stores):
     _, system = stores
-    sys4 = section4.adaptive_system(system, cfg)
+    sys4 = section4.adaptive_system(system)
     seeing_it = np.r_[np.full(10, 0.5), np.full(10, 1.2)]
     phase = section4.seeing_turbulence(sys4, seeing_it)
     ref = turbulence_sequence(sys4, 0.5)  # constant seeing, the Sec. 3 code path
@@ -160,14 +167,15 @@ def test_seeing_turbulence_rescales_the_same_window(cfg, stores):
         assert ratio == pytest.approx((r0b / r0a) ** (-5 / 3), rel=1e-5)
         assert ratio == pytest.approx((1.2 / 0.5) ** (5 / 3), rel=1e-5)
     # the wind at the Sec. 4 rate: 2 m/s / 200 Hz per frame
-    assert sys4.cfg["loop"]["rate_hz"] == 200.0 and cfg["loop"]["rate_hz"] == 1000.0
+    assert sys4.rate_hz == 200.0 and system.rate_hz == cfg["loop"]["rate_hz"] == 1000.0
+    assert sys4.settings is system.settings  # the settings stay those of the configuration
 
 
-def test_adaptive_screen_is_its_own_seeded_screen(cfg, stores):
+def test_adaptive_screen_is_its_own_seeded_screen(cfg, settings, stores):
     from curvao.atmosphere.phase_screens import make_phase_screen
 
     _, system = stores
-    a, b = section4.adaptive_screen(cfg), section4.adaptive_screen(cfg, 0)
+    a, b = section4.adaptive_screen(settings), section4.adaptive_screen(settings, 0)
     assert a.shape == tuple(cfg["adaptive"]["screen_pixels"]) and a.dtype == np.float32
     np.testing.assert_array_equal(a, b)
     # realisation 0: the generator of rng([seed, 1]) itself; realisation 1: rng([seed, 1, 1])
@@ -176,14 +184,14 @@ def test_adaptive_screen_is_its_own_seeded_screen(cfg, stores):
         direct = make_phase_screen(
             a.shape, np.random.default_rng(key), subharmonics=atm["subharmonics"]
         ).astype(np.float32)
-        np.testing.assert_array_equal(section4.adaptive_screen(cfg, r), direct)
-    assert not np.allclose(a, section4.adaptive_screen(cfg, 1))
-    other = section4.adaptive_screen({**cfg, "seed": cfg["seed"] + 1})
+        np.testing.assert_array_equal(section4.adaptive_screen(settings, r), direct)
+    assert not np.allclose(a, section4.adaptive_screen(settings, 1))
+    other = section4.adaptive_screen(dataclasses.replace(settings, seed=settings.seed + 1))
     assert not np.allclose(a, other)
-    assert section4.adaptive_system(system, cfg).screen.shape == a.shape
+    assert section4.adaptive_system(system).screen.shape == a.shape
     np.testing.assert_array_equal(
-        section4.adaptive_system(system, cfg, realization=1).screen,
-        section4.adaptive_screen(cfg, 1),
+        section4.adaptive_system(system, realization=1).screen,
+        section4.adaptive_screen(settings, 1),
     )
     assert system.screen.shape == tuple(cfg["atmosphere"]["screen_pixels"])  # untouched
 
@@ -209,8 +217,8 @@ def test_required_screen_columns_of_the_paper_run():
 # configuration and sequences
 
 
-def test_scenarios_expand_per_magnitude_with_the_initial_step(cfg):
-    runs = scenarios.expand_scenarios(cfg)
+def test_scenarios_expand_per_magnitude_with_the_initial_step(cfg, settings):
+    runs = scenarios.expand_scenarios(settings)
     names = [r.name for r in runs]
     assert names == ["rising", "random", "faint_m5", "faint_m11", "faint_aperture"]
     rising, random, faint5, faint11, aperture = runs
@@ -225,27 +233,33 @@ def test_scenarios_expand_per_magnitude_with_the_initial_step(cfg):
     assert all(0.1 <= s <= 1.8 for s in random.steps[1:])
 
 
-def test_file_scenario_reads_and_maps_the_recording(cfg, tmp_path):
+def test_file_scenario_reads_and_maps_the_recording(cfg, settings, tmp_path):
     path = tmp_path / "dimm.dat"
     path.write_text(
         "# YYYY MM DD hh mm ss seeing\n"
         + "".join(f"2009 10 31 23 {2 * k:02d} 00 {0.3 + 0.1 * k:.2f}\n" for k in range(5))
     )
-    spec = {
+    raw = {
         "sequence": "file", "path": str(path), "format": "auto", "mode": "index",
         "steps": 4, "initial_seeing_arcsec": None, "magnitudes": [5.0], "figure": None,
     }  # fmt: skip
-    steps, (t, s) = scenarios.scenario_steps(spec, cfg, "rec")
+    spec = ScenarioSettings(
+        name="rec", sequence="file", path=str(path), format="auto", mode="index",
+        steps=4, initial_seeing_arcsec=None, magnitudes=(5.0,), figure=None,
+    )  # fmt: skip
+    steps, (t, s) = scenarios.scenario_steps(spec, settings)
     np.testing.assert_allclose(s, 0.3 + 0.1 * np.arange(5))
     np.testing.assert_allclose(steps, [0.3, 0.4, 0.5, 0.6])
     np.testing.assert_allclose(t, np.arange(5) * 120.0)
     c = copy.deepcopy(cfg)
-    c["adaptive"]["scenarios"] = {"rec": {**spec, "initial_seeing_arcsec": 0.2}}
-    (run,) = scenarios.expand_scenarios(c)
+    c["adaptive"]["scenarios"] = {"rec": {**raw, "initial_seeing_arcsec": 0.2}}
+    parsed = as_settings(c)
+    assert dataclasses.replace(parsed.adaptive.scenario("rec"), initial_seeing_arcsec=None) == spec
+    (run,) = scenarios.expand_scenarios(parsed)
     assert run.steps[0] == 0.2 and run.recording is not None and len(run.recording[0]) == 5
     path.write_text("2009 10 31 23 00 00 0.4\n2009 10 31 23 02 00 -0.1\n")
     with pytest.raises(SeeingFileError, match=r"dimm\.dat, line 2"):
-        scenarios.scenario_steps(spec, cfg, "rec")
+        scenarios.scenario_steps(spec, settings)
 
 
 @pytest.mark.parametrize(
@@ -277,7 +291,7 @@ def test_gain_is_g0_at_the_sweep_seeing_closest_to_the_mean(cfg):
 
 def test_initial_defocus_is_eq4_of_the_long_exposure_snapped(cfg, stores):
     _, system = stores
-    sys4 = section4.adaptive_system(system, cfg)
+    sys4 = section4.adaptive_system(system)
     bank = [0.5, 1.0, 1.5]
     snapped, raw, theta = scenarios.initial_defocus(sys4, 1.0, 0.7, bank, (0.1, 3.0))
     d = 7.9
@@ -295,41 +309,42 @@ def test_initial_defocus_is_eq4_of_the_long_exposure_snapped(cfg, stores):
 
 
 @pytest.fixture(scope="module")
-def stage_stores(cfg, stores):
+def stage_stores(cfg, settings, stores):
     root, _ = stores
     assert cfg["realizations"]["k3"] == cfg["realizations"]["adaptive"] == 2
     reports: list[str] = []
     k3 = section4_tasks.run_k3_stage(
-        root / "system.zarr", root / "bank.zarr", root / "fits.zarr", cfg, report=reports.append
-    )
-    k3.attrs.update(provenance(cfg, "k3"))
-    write_store(k3, root / "k3.zarr")
-    ad = section4_tasks.run_adaptive_stage(
-        root / "system.zarr", root / "bank.zarr", root / "fits.zarr", root / "k3.zarr", cfg,
+        root / "system.zarr", root / "bank.zarr", root / "fits.zarr", settings,
         report=reports.append,
     )  # fmt: skip
-    ad.attrs.update(provenance(cfg, "adaptive"))
+    k3.attrs.update(provenance(settings, "k3"))
+    write_store(k3, root / "k3.zarr")
+    ad = section4_tasks.run_adaptive_stage(
+        root / "system.zarr", root / "bank.zarr", root / "fits.zarr", root / "k3.zarr", settings,
+        report=reports.append,
+    )  # fmt: skip
+    ad.attrs.update(provenance(settings, "adaptive"))
     write_store(ad, root / "adaptive.zarr")
     (root / "reports.txt").write_text("\n".join(reports))
     return root
 
 
-def test_stages_log_their_cost_before_the_loops(cfg, stage_stores):
+def test_stages_log_their_cost_before_the_loops(cfg, settings, stage_stores):
     """Each stage says how many loops of how many iterations on which grids it will run."""
     from curvao.system import fresnel_grids
 
     lines = (stage_stores / "reports.txt").read_text().splitlines()
-    grids = fresnel_grids(cfg)
+    grids = fresnel_grids(settings)
     n_k3 = cfg["adaptive"]["k3"]["iterations"]
     # k3: 2 seeing x 2 realisations at l0 = 0.5 and 1.0 m of the synthetic fits
-    expected = section4_tasks.describe_loops(cfg, [(0.5, n_k3), (1.0, n_k3)] * 2)
+    expected = section4_tasks.describe_loops(settings, [(0.5, n_k3), (1.0, n_k3)] * 2)
     assert lines[0].startswith("k3: 2 seeing values x 2 realisations: " + expected)
     assert expected == (
         f"4 loops, {4 * n_k3 / 1e6:.3g} M iterations; by Fresnel grid "
         f"{grids[0.5]} px: {4 * n_k3 / 1e6:.3g} M"
     )
     assert grids[0.5] == grids[1.0] == 128  # the test system's fixed grid
-    assert section4_tasks.describe_loops(cfg, [(0.75, 10)]).endswith(
+    assert section4_tasks.describe_loops(settings, [(0.75, 10)]).endswith(
         "0 px: 1e-05 M"
     )  # not in the bank
     cost = next(i for i, line in enumerate(lines) if line.startswith("5 scenario runs x 2 modes"))
@@ -384,7 +399,7 @@ def test_realisation_0_is_the_single_realisation_run(cfg, stores, stage_stores):
     """Realisation 0 of a two-realisation run is, bit for bit, the run with one."""
     root, _ = stores
     paths = [root / f"{n}.zarr" for n in ("system", "bank", "fits")]
-    single = one_realization(cfg, ("rising", "random"))
+    single = as_settings(one_realization(cfg, ("rising", "random")))
     k3_one = section4_tasks.run_k3_stage(*paths, single)
     k3_two = open_store(stage_stores / "k3.zarr").load()
     assert k3_one.sizes["realization"] == 1
@@ -454,15 +469,16 @@ def test_adjusted_and_held_runs_follow_the_schedule(cfg, stage_stores):
     assert ds["time"].attrs["units"] == "s"
 
 
-def test_scenario_runs_are_deterministic_and_worker_independent(cfg, stores, stage_stores):
+def test_scenario_runs_are_deterministic_and_worker_independent(settings, stores, stage_stores):
     root, _ = stores
     ref = open_store(stage_stores / "k3.zarr").load()
     again = section4_tasks.run_k3_stage(
-        root / "system.zarr", root / "bank.zarr", root / "fits.zarr", cfg, n_workers=2
+        root / "system.zarr", root / "bank.zarr", root / "fits.zarr", settings, n_workers=2
     )
     np.testing.assert_array_equal(again.mirror_variance.values, ref.mirror_variance.values)
-    ctx = section4_tasks.section4_inputs(str(root / "system.zarr"), str(root / "bank.zarr"), cfg)
-    (sc, *_) = scenarios.expand_scenarios(cfg)
+    paths = (str(root / "system.zarr"), str(root / "bank.zarr"))
+    ctx = section4_tasks.section4_inputs(*paths, settings)
+    (sc, *_) = scenarios.expand_scenarios(settings)
     plan = scenarios.ScenarioPlan(0.3, 0.4, 0.5, 0.45, 0.4)
     a = scenarios.run_scenario(ctx.system, sc, "adjusted", plan, 1.2, ctx.make, ctx.bank_defocus)
     b = scenarios.run_scenario(ctx.system, sc, "adjusted", plan, 1.2, ctx.make, ctx.bank_defocus)
@@ -470,13 +486,13 @@ def test_scenario_runs_are_deterministic_and_worker_independent(cfg, stores, sta
     np.testing.assert_array_equal(a["defocus"], b["defocus"])
     # the task of realisation 1 on its own is the stored one, whatever ran before it
     ad = open_store(stage_stores / "adaptive.zarr").load()
-    sc = next(s for s in scenarios.expand_scenarios(cfg) if s.name == "random")
+    sc = next(s for s in scenarios.expand_scenarios(settings) if s.name == "random")
     run = ad.sel(scenario="random").isel(realization=1)
     plan = scenarios.ScenarioPlan(
         float(run.gain), float(run.gain_seeing), float(run.initial_defocus),
         float(run.initial_defocus_eq4), float(run.initial_theta50),
     )  # fmt: skip
-    args = (str(root / "system.zarr"), str(root / "bank.zarr"), cfg, sc, "held", plan)
+    args = (*paths, settings, sc, "held", plan)
     r, name, mode, out, _ = section4_tasks.scenario_task(*args, float(ad.attrs["k3"]), 1)
     assert (r, name, mode) == (1, "random", "held")
     np.testing.assert_array_equal(out["strehl"], run.strehl.sel(mode="held").values)

@@ -22,7 +22,15 @@ import dask
 import distributed  # noqa: F401  (its configuration defaults, before any dask.config.set)
 import pytest
 
-from curvao.config import STAGE_SECTIONS, ConfigError, load_config, stage_hash, validate_config
+from curvao.config import (
+    STAGE_SECTIONS,
+    ConfigError,
+    Settings,
+    load_config,
+    parse_settings,
+    stage_hash,
+    validate_config,
+)
 from curvao.pipeline.cluster import DASK_TLS, dask_env_name, make_client, scheduler_settings
 from curvao.pipeline.section4_tasks import run_k3_stage
 from curvao.pipeline.sweep import run_sweep
@@ -41,6 +49,11 @@ def _config(**sweep) -> dict:
     cfg = load_config(REPO / "config/config.yaml", REPO / "config/test.yaml")
     cfg["sweep"].update(sweep)
     return validate_config(cfg)
+
+
+def _settings(**sweep) -> Settings:
+    """The settings of :func:`_config`."""
+    return parse_settings(_config(**sweep), validate=False)
 
 
 def _security_keys(certs) -> dict:
@@ -122,14 +135,14 @@ def test_where_the_tasks_run_leaves_the_stage_hashes_alone(tmp_path):
 
 
 def test_tls_address_without_certificates_fails_before_any_work(tmp_path):
-    cfg = _config(scheduler_address="tls://127.0.0.1:9")
+    settings = _settings(scheduler_address="tls://127.0.0.1:9")
     with dask.config.set(NO_DASK_TLS):
         with pytest.raises(ConfigError, match="no certificates are configured"):
-            run_sweep(tmp_path / "s.zarr", tmp_path / "b.zarr", cfg, tmp_path / "work.zarr")
+            run_sweep(tmp_path / "s.zarr", tmp_path / "b.zarr", settings, tmp_path / "work.zarr")
         assert not (tmp_path / "work.zarr").exists()
         # the Sec. 4 stages stop before reading their inputs (which do not exist here)
         with pytest.raises(ConfigError, match="no certificates are configured"):
-            run_k3_stage(tmp_path / "s", tmp_path / "b", tmp_path / "fits.zarr", cfg)
+            run_k3_stage(tmp_path / "s", tmp_path / "b", tmp_path / "fits.zarr", settings)
         with pytest.raises(ConfigError, match="no certificates are configured"):
             make_client(1, "tls://127.0.0.1:9")
 
@@ -139,18 +152,18 @@ def test_certificates_need_a_tls_address_and_must_load(tmp_path):
         (tmp_path / name).write_text("not a certificate")
     keys = {k: str(tmp_path / f"{k[:-5]}.pem") for k in ("ca_file", "cert_file", "key_file")}
     with pytest.raises(ConfigError, match="would not use them"):
-        scheduler_settings(_config(scheduler_address="tcp://10.1.2.3:8786", security=keys))
+        scheduler_settings(_settings(scheduler_address="tcp://10.1.2.3:8786", security=keys))
     with pytest.raises(ConfigError, match=r"sweep\.security\.ca_file/cert_file/key_file: cannot"):
-        scheduler_settings(_config(scheduler_address="tls://10.1.2.3:8786", security=keys))
+        scheduler_settings(_settings(scheduler_address="tls://10.1.2.3:8786", security=keys))
     # a LocalCluster needs no certificates and ignores them
-    assert scheduler_settings(_config(security=keys)) == (None, None)
+    assert scheduler_settings(_settings(security=keys)) == (None, None)
 
 
 def test_dask_tls_settings_must_name_a_client_certificate(tmp_path):
-    cfg = _config(scheduler_address="tls://127.0.0.1:9")
+    settings = _settings(scheduler_address="tls://127.0.0.1:9")
     with dask.config.set({**NO_DASK_TLS, "distributed.comm.tls.ca-file": str(tmp_path)}):
         with pytest.raises(ConfigError, match="DASK_DISTRIBUTED__COMM__TLS__CLIENT__CERT"):
-            scheduler_settings(cfg)
+            scheduler_settings(settings)
 
 
 @pytest.mark.parametrize(
@@ -208,7 +221,7 @@ def test_sweep_over_tls_matches_a_local_run(tls_cluster, tmp_path, caplog):
     keys = _security_keys(tls_cluster.certs)
     remote = {**cfg, "sweep": {**cfg["sweep"], "scheduler_address": tls_cluster.address}}
     remote["sweep"]["security"] = keys
-    validate_config(remote)
+    remote = parse_settings(remote)
     assert tls_cluster.address.startswith("tls://")
     work = tmp_path / "tls_work.zarr"
     system, bank = root / "system.zarr", root / "bank.zarr"
@@ -246,9 +259,9 @@ def test_sec4_tasks_reach_the_tls_cluster_with_dask_environment_settings(tls_clu
         "DASK_DISTRIBUTED__COMM__TLS__CLIENT__CERT",
         "DASK_DISTRIBUTED__COMM__TLS__CLIENT__KEY",
     }
-    cfg = _config(scheduler_address=tls_cluster.address)
+    settings = _settings(scheduler_address=tls_cluster.address)
     with dask.config.set(_flat(dask.config.collect_env(env))):
-        scheduler = scheduler_settings(cfg)
+        scheduler = scheduler_settings(settings)
         assert scheduler[1] is not None and scheduler[1].tls_client_cert == str(certs.cert)
         lines: list[str] = []
         with TaskRunner(1, scheduler) as runner:

@@ -13,7 +13,7 @@ import xarray as xr
 
 from curvao import store
 from curvao.cli import main
-from curvao.config import load_config
+from curvao.config import Settings, load_settings
 from curvao.store.show import format_variable, summarize
 from test_figures import synthetic_fits, synthetic_sweep
 
@@ -21,14 +21,14 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture(scope="module")
-def cfg() -> dict:
-    return load_config(REPO / "config" / "config.yaml", REPO / "config" / "test.yaml")
+def settings() -> Settings:
+    return load_settings(REPO / "config" / "config.yaml", REPO / "config" / "test.yaml")
 
 
 @pytest.fixture(scope="module")
-def paths(cfg, tmp_path_factory) -> dict[str, Path]:
+def paths(settings, tmp_path_factory) -> dict[str, Path]:
     root = tmp_path_factory.mktemp("stores")
-    sweep = synthetic_sweep(cfg)
+    sweep = synthetic_sweep(settings)
     fits = synthetic_fits(sweep, k2=0.7123, k2_unc=0.0456)
     unfinished = sweep.copy(deep=True)
     unfinished["done"][3:, :] = False
@@ -53,7 +53,7 @@ def paths(cfg, tmp_path_factory) -> dict[str, Path]:
             "image_x": ("image_x", (np.arange(8) - 4) * 0.01, {"units": "arcsec",
                                                                "long_name": "image x"}),
         },
-        attrs=store.provenance(cfg, "all"),
+        attrs=store.provenance(settings, "all"),
     )  # fmt: skip
     defocus = np.round(np.arange(1, 5) * 0.1, 9)
     bank = xr.Dataset(
@@ -64,7 +64,7 @@ def paths(cfg, tmp_path_factory) -> dict[str, Path]:
                                                                          "long_name": "sv"}),
         },
         coords={"defocus": ("defocus", defocus, {"units": "m", "long_name": "defocus"})},
-        attrs=store.provenance(cfg, "bank"),
+        attrs=store.provenance(settings, "bank"),
     )  # fmt: skip
     out = {}
     for name, ds in (
@@ -87,7 +87,7 @@ def _summary(path: Path) -> str:
         ds.close()
 
 
-def test_summary_of_fits(paths, cfg):
+def test_summary_of_fits(paths):
     text = _summary(paths["fits"])
     assert text.startswith(str(paths["fits"]))
     fits = store.open_store(paths["fits"]).load()

@@ -45,7 +45,7 @@ import pytest
 import xarray as xr
 import zarr
 
-from curvao.config import load_config, sweep_axes
+from curvao.config import load_settings
 from store_compare import compare_results, compare_store, find_stores
 
 REPO = Path(__file__).resolve().parents[1]
@@ -262,8 +262,8 @@ def test_split_sweep_as_slurm_jobs_equals_the_local_sweep(local_run, slurm_run, 
         workdir, "results/sweep.zarr", "--config", "sweep={split: seeing}",
         "--configfile", str(TEST_CONFIG),
     )  # fmt: skip
-    cfg = load_config(REPO / "config/config.yaml", TEST_CONFIG)
-    n_seeing, n_real = sweep_axes(cfg)[0].size, cfg["realizations"]["count"]
+    settings = load_settings(REPO / "config/config.yaml", TEST_CONFIG)
+    n_seeing, n_real = len(settings.sweep.seeing_arcsec), settings.realizations.count
     assert Counter(rule for rule, _ in _submitted(out)) == {
         "sweep_part": n_real * n_seeing,
         "sweep_merge": 1,
@@ -380,8 +380,8 @@ def test_cancelled_and_timed_out_sweep_jobs_resume_to_the_same_store(slurm_run, 
     _copy_upstream(slurm_run[0] / "results", workdir)
     fault_yaml = workdir / "fault.yaml"
     fault_yaml.write_text(FAULT_YAML)
-    cfg = load_config(REPO / "config/config.yaml", TEST_CONFIG, fault_yaml)
-    n_tasks = int(np.prod([axis.size for axis in sweep_axes(cfg)[:2]]))
+    settings = load_settings(REPO / "config/config.yaml", TEST_CONFIG, fault_yaml)
+    n_tasks = int(np.prod([axis.size for axis in settings.sweep.axes()[:2]]))
     work = workdir / "results" / "work" / "sweep.zarr"
     runs: list[dict] = []
 
@@ -447,9 +447,9 @@ def test_cancelled_and_timed_out_sweep_jobs_resume_to_the_same_store(slurm_run, 
     ref_work = tmp_path / "reference_work.zarr"
     results = workdir / "results"
     assert run_sweep(
-        results / "system.zarr", results / "bank.zarr", cfg, ref_work, n_workers=2
+        results / "system.zarr", results / "bank.zarr", settings, ref_work, n_workers=2
     ).all()
-    finalize(ref_work, tmp_path / "reference.zarr", cfg)
+    finalize(ref_work, tmp_path / "reference.zarr", settings)
     assert compare_store(tmp_path / "reference.zarr", results / "sweep.zarr") == []
 
 

@@ -20,7 +20,7 @@ from pathlib import Path
 import pytest
 import xarray as xr
 
-from curvao.config import config_hash, load_config, sweep_axes
+from curvao.config import Settings, load_config, load_settings, parse_settings
 from curvao.pipeline.realizations import count as realization_count
 from curvao.pipeline.sweep_store import merge_parts, part_labels, store_hash
 from curvao.store import CHECKSUMS_ATTR
@@ -65,11 +65,11 @@ def runs(tmp_path_factory, split_yaml):
     return whole, split
 
 
-def _part_paths(workdir: Path, cfg: dict) -> list[Path]:
+def _part_paths(workdir: Path, settings: Settings) -> list[Path]:
     return [
         workdir / "results" / "sweep" / f"realization_{r}" / f"seeing_{label}.zarr"
-        for r in range(realization_count(cfg))
-        for label in part_labels(cfg)
+        for r in range(realization_count(settings))
+        for label in part_labels(settings)
     ]
 
 
@@ -80,14 +80,14 @@ def _files(store: Path) -> dict[str, bytes]:
 def test_split_dry_run_has_one_sweep_job_per_seeing(tmp_path, split_yaml):
     proc = _snakemake(tmp_path, TEST_CONFIG, split_yaml, extra=("--dry-run",), timeout=120)
     assert proc.returncode == 0, _report(proc)
-    cfg = load_config(REPO / "config" / "config.yaml", TEST_CONFIG, split_yaml)
-    n_seeing = sweep_axes(cfg)[0].size
+    settings = load_settings(REPO / "config" / "config.yaml", TEST_CONFIG, split_yaml)
+    n_seeing = len(settings.sweep.seeing_arcsec)
     stats = {}
     for line in proc.stdout.splitlines():
         parts = line.split()
         if len(parts) == 2 and parts[1].isdigit():
             stats[parts[0]] = int(parts[1])
-    n_real = realization_count(cfg)
+    n_real = realization_count(settings)
     assert n_real > 1  # the test configuration has realisations to split
     assert stats.get("sweep_part") == n_real * n_seeing, _report(proc)
     assert stats.get("sweep_merge") == 1 and "sweep" not in stats, _report(proc)
@@ -95,8 +95,8 @@ def test_split_dry_run_has_one_sweep_job_per_seeing(tmp_path, split_yaml):
 
 def test_split_and_unsplit_stores_are_identical(runs, split_yaml):
     whole, split = runs
-    cfg_whole = load_config(REPO / "config" / "config.yaml", TEST_CONFIG)
-    cfg_split = load_config(REPO / "config" / "config.yaml", TEST_CONFIG, split_yaml)
+    whole_settings = load_settings(REPO / "config" / "config.yaml", TEST_CONFIG)
+    split_settings = load_settings(REPO / "config" / "config.yaml", TEST_CONFIG, split_yaml)
     a = _files(whole / TARGET)
     b = _files(split / TARGET)
     assert sorted(a) == sorted(b)
@@ -107,9 +107,9 @@ def test_split_and_unsplit_stores_are_identical(runs, split_yaml):
     attrs_a = meta_a.pop("attributes")
     attrs_b = meta_b.pop("attributes")
     assert meta_a == meta_b  # consolidated metadata of every array
-    assert attrs_a["config_hash"] == config_hash(cfg_whole)
-    assert attrs_b["config_hash"] == config_hash(cfg_split)
-    assert attrs_a["stage_hash"] == attrs_b["stage_hash"] == store_hash(cfg_whole)
+    assert attrs_a["config_hash"] == whole_settings.config_hash
+    assert attrs_b["config_hash"] == split_settings.config_hash
+    assert attrs_a["stage_hash"] == attrs_b["stage_hash"] == store_hash(whole_settings)
     sums_a, sums_b = attrs_a.pop(CHECKSUMS_ATTR), attrs_b.pop(CHECKSUMS_ATTR)
     for key in ("created_utc", "config_hash"):
         attrs_a.pop(key)
@@ -123,7 +123,7 @@ def test_split_and_unsplit_stores_are_identical(runs, split_yaml):
         xr.open_zarr(whole / TARGET).drop_attrs(deep=False),
         xr.open_zarr(split / TARGET).drop_attrs(deep=False),
     )
-    for path in _part_paths(split, cfg_split):
+    for path in _part_paths(split, split_settings):
         log = split / "logs" / path.relative_to(split / "results").with_suffix(".log")
         assert log.is_file(), log
     assert not (whole / "results" / "sweep").exists()
@@ -132,24 +132,25 @@ def test_split_and_unsplit_stores_are_identical(runs, split_yaml):
 def test_merge_checks_its_parts(runs, split_yaml, tmp_path):
     _, split = runs
     cfg = load_config(REPO / "config" / "config.yaml", TEST_CONFIG, split_yaml)
-    parts = _part_paths(split, cfg)
+    settings = parse_settings(cfg)
+    parts = _part_paths(split, settings)
     # any order of the parts gives the same store
-    merged = merge_parts(parts[::-1], tmp_path / "merged.zarr", cfg).load()
+    merged = merge_parts(parts[::-1], tmp_path / "merged.zarr", settings).load()
     xr.testing.assert_identical(
         merged.drop_attrs(deep=False),
         xr.open_zarr(split / TARGET).load().drop_attrs(deep=False),
     )
     with pytest.raises(ValueError, match="no part store holds"):
-        merge_parts(parts[:1], tmp_path / "m1.zarr", cfg)
+        merge_parts(parts[:1], tmp_path / "m1.zarr", settings)
     copy = tmp_path / "copy.zarr"
     shutil.copytree(parts[0], copy)
     with pytest.raises(ValueError, match="is in both"):
-        merge_parts([*parts, copy], tmp_path / "m2.zarr", cfg)
-    other = {**cfg, "loop": {**cfg["loop"], "iterations": 150}}
+        merge_parts([*parts, copy], tmp_path / "m2.zarr", settings)
+    other = parse_settings({**cfg, "loop": {**cfg["loop"], "iterations": 150}})
     with pytest.raises(ValueError, match="not a part of this configuration"):
         merge_parts(parts, tmp_path / "m3.zarr", other)
     with pytest.raises(ValueError, match="not a part"):
-        merge_parts([split / TARGET], tmp_path / "m4.zarr", cfg)
+        merge_parts([split / TARGET], tmp_path / "m4.zarr", settings)
     assert not any((tmp_path / f"m{k}.zarr").exists() for k in range(1, 5))
 
 

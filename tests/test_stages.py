@@ -11,7 +11,7 @@ from curvao.compute import lapclock
 from curvao.compute.lapclock import STAGES, StageClock
 from curvao.control.bank import make_bank_entry
 from curvao.pipeline.loop_runs import run_loop, run_loops
-from paper_system import paper_config, paper_system
+from paper_system import paper_settings, paper_system
 
 SENSOR_STAGES = {"field", "fft_forward", "split", "fft_inverse", "collect"}
 
@@ -41,7 +41,7 @@ def test_stage_clock_books_every_stage_and_leaves_the_numbers_unchanged():
     """Compiled path with photon noise, one loop and a lockstep pair: the same bits with
     and without the clock; every stage booked, and no more than the loop's wall time."""
     system = paper_system()
-    cm = make_bank_entry(system, paper_config(), 0.6)["command_matrix"].values
+    cm = make_bank_entry(system, paper_settings(), 0.6)["command_matrix"].values
     sensor = system.sensor(0.6)
     kw = dict(iterations=30, sensor=sensor)
     plain = run_loop(system, cm, 0.8, 0.6, 0.5, **kw)
@@ -73,17 +73,17 @@ def test_array_module_sensor_books_its_stages():
 
     system = paper_system()
     g = system.geometry
-    w = system.cfg["wfs"]
+    w = system.settings.wfs
     plain = make_curvature_sensor(
         system.pupil,
         g["dx"],
-        float(w["wavelength_m"]),
+        w.wavelength_m,
         g["focal_length"],
         1.0,
         rings=g["rings"],
         r_inner_m=g["r_inner"],
         r_outer_m=g["r_outer"],
-        outer_collection_radius=float(w["outer_collection_radius"]),
+        outer_collection_radius=w.outer_collection_radius,
         compiled=False,
     )
     phase = np.random.default_rng(5).normal(size=(3, plain.n_pupil))

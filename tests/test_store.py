@@ -12,7 +12,7 @@ import zarr.codecs
 
 import curvao
 from curvao import store
-from curvao.config import config_hash, load_config
+from curvao.config import config_hash, load_config, parse_settings
 from curvao.store import zarr_io
 
 REPO = Path(__file__).resolve().parents[1]
@@ -57,7 +57,7 @@ def dataset(cfg) -> xr.Dataset:
             "x": ("x", x, {"units": "m", "long_name": "pupil x"}),
         },
     )
-    ds.attrs.update(store.provenance(cfg))
+    ds.attrs.update(store.provenance(parse_settings(cfg)))
     return ds
 
 
@@ -179,7 +179,7 @@ def test_numpy_scalar_attrs_become_plain(tmp_path, dataset):
 
 def test_provenance(cfg):
     before = dt.datetime.now(dt.UTC).replace(microsecond=0)
-    prov = store.provenance(cfg)
+    prov = store.provenance(parse_settings(cfg))
     after = dt.datetime.now(dt.UTC)
     assert set(prov) == {
         *store.PROVENANCE_KEYS, "fft_backend", "git_commit", "package_tree", "cpu_model"
@@ -197,8 +197,9 @@ def test_provenance(cfg):
 
 
 def test_provenance_hash_follows_config(cfg):
-    changed = {**cfg, "seed": cfg["seed"] + 1}
-    assert store.provenance(changed)["config_hash"] != store.provenance(cfg)["config_hash"]
+    changed = parse_settings({**cfg, "seed": cfg["seed"] + 1})
+    base = parse_settings(cfg)
+    assert store.provenance(changed)["config_hash"] != store.provenance(base)["config_hash"]
     assert store.provenance(changed)["seed"] == cfg["seed"] + 1
 
 
@@ -226,16 +227,17 @@ def test_open_zarr_without_provenance_names_it(tmp_path, dataset):
 
 
 def test_stage_hash_depends_only_on_the_stage_sections(cfg):
-    looped = {**cfg, "loop": {**cfg["loop"], "gain": 0.3}}
+    base = parse_settings(cfg)
+    looped = parse_settings({**cfg, "loop": {**cfg["loop"], "gain": 0.3}})
     assert (
         store.provenance(looped, "system")["stage_hash"]
-        == store.provenance(cfg, "system")["stage_hash"]
+        == store.provenance(base, "system")["stage_hash"]
     )
-    assert store.provenance(looped, "all")["stage_hash"] != store.provenance(cfg)["stage_hash"]
-    bent = {**cfg, "dm": {**cfg["dm"], "laplacian_per_volt": 2e-3}}
+    assert store.provenance(looped, "all")["stage_hash"] != store.provenance(base)["stage_hash"]
+    bent = parse_settings({**cfg, "dm": {**cfg["dm"], "laplacian_per_volt": 2e-3}})
     assert (
         store.provenance(bent, "system")["stage_hash"]
-        != store.provenance(cfg, "system")["stage_hash"]
+        != store.provenance(base, "system")["stage_hash"]
     )
     with pytest.raises(ValueError, match="unknown stage"):
-        store.provenance(cfg, "nonsense")
+        store.provenance(base, "nonsense")

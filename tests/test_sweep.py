@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -10,18 +11,19 @@ import pytest
 import xarray as xr
 
 from curvao.compute.lapclock import STAGES
-from curvao.config import load_config, sweep_axes
+from curvao.config import load_config, parse_settings
 from curvao.pipeline.cluster import scheduler_address
 from curvao.pipeline.sweep import loop_summary, run_sweep, stage_shares
 from curvao.pipeline.sweep_store import finalize, open_or_create_work_store
-from paper_system import write_system_and_bank
+from paper_system import as_settings, paper_settings, write_system_and_bank
 
 REPO = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture(scope="module")
 def stores(tmp_path_factory):
-    """System and bank stores of the tiny test configuration."""
+    """The tiny test configuration (a mapping, to derive others from), and the directory
+    of its system and bank stores."""
     cfg = load_config(REPO / "config/config.yaml", REPO / "config/test.yaml")
     root = tmp_path_factory.mktemp("sweep")
     write_system_and_bank(cfg, root)
@@ -50,16 +52,17 @@ def test_divergence_criterion_uses_the_last_tenth():
 
 
 def run_full(cfg, root, work, **kw):
-    return run_sweep(root / "system.zarr", root / "bank.zarr", cfg, work, **kw)
+    return run_sweep(root / "system.zarr", root / "bank.zarr", as_settings(cfg), work, **kw)
 
 
 def test_interrupted_sweep_resumes_to_the_uninterrupted_result(stores, tmp_path):
     cfg, root = stores
-    n_seeing, n_defocus, _ = (a.size for a in sweep_axes(cfg))
+    settings = as_settings(cfg)
+    n_seeing, n_defocus, _ = (a.size for a in settings.sweep.axes())
     # reference: one uninterrupted run on two workers
     ref_work = tmp_path / "ref.zarr"
     assert run_full(cfg, root, ref_work, n_workers=2).all()
-    ref = finalize(ref_work, tmp_path / "ref_final.zarr", cfg).load()
+    ref = finalize(ref_work, tmp_path / "ref_final.zarr", settings).load()
 
     # interrupted after 2 tasks on one worker
     work = tmp_path / "work.zarr"
@@ -72,7 +75,7 @@ def test_interrupted_sweep_resumes_to_the_uninterrupted_result(stores, tmp_path)
     assert np.all(np.isfinite(partial["strehl"].values[finished]))
     assert np.all(np.isnan(partial["strehl"].values[~finished]))
     with pytest.raises(RuntimeError, match="not done"):
-        finalize(work, tmp_path / "early.zarr", cfg)
+        finalize(work, tmp_path / "early.zarr", settings)
 
     # the restart runs only the missing tasks
     lines = []
@@ -92,7 +95,7 @@ def test_interrupted_sweep_resumes_to_the_uninterrupted_result(stores, tmp_path)
     # each share is rounded to 0.1 %, so their sum lies within 0.05 % per stage of 100 %
     total = sum(float(share) for _, share, _ in parts)
     assert total == pytest.approx(100, abs=0.05 * len(parts) + 1e-9)
-    result = finalize(work, tmp_path / "final.zarr", cfg).load()
+    result = finalize(work, tmp_path / "final.zarr", settings).load()
     for name in ("strehl", "residual_rms", "turbulence_rms", "dm_phase_variance", "diverged"):
         np.testing.assert_array_equal(result[name].values, ref[name].values, err_msg=name)
     assert result["strehl"].attrs["units"] == "1"
@@ -101,33 +104,40 @@ def test_interrupted_sweep_resumes_to_the_uninterrupted_result(stores, tmp_path)
 
 def test_work_store_of_another_configuration_is_replaced(stores, tmp_path):
     cfg, _ = stores
+    settings = as_settings(cfg)
     work = tmp_path / "w.zarr"
-    open_or_create_work_store(work, cfg)
+    open_or_create_work_store(work, settings)
     import zarr
 
     zarr.open_group(str(work), mode="r+")["done"][0, 0, 0] = True
-    assert open_or_create_work_store(work, cfg).sum() == 1  # same config: kept
-    other = {**cfg, "loop": {**cfg["loop"], "iterations": 150}}
+    assert open_or_create_work_store(work, settings).sum() == 1  # same config: kept
+    other = as_settings({**cfg, "loop": {**cfg["loop"], "iterations": 150}})
     assert open_or_create_work_store(work, other).sum() == 0  # other config: afresh
 
 
 def test_scheduler_address_from_config_then_environment(monkeypatch):
-    cfg = {"sweep": {"scheduler_address": None}}
+    base = paper_settings()
+
+    def settings(address):
+        return dataclasses.replace(
+            base, sweep=dataclasses.replace(base.sweep, scheduler_address=address)
+        )
+
     monkeypatch.delenv("DASK_SCHEDULER_ADDRESS", raising=False)
-    assert scheduler_address(cfg) is None
+    assert scheduler_address(settings(None)) is None
     monkeypatch.setenv("DASK_SCHEDULER_ADDRESS", "tcp://10.0.0.1:8786")
-    assert scheduler_address(cfg) == "tcp://10.0.0.1:8786"
-    cfg["sweep"]["scheduler_address"] = "tcp://127.0.0.1:8786"
-    assert scheduler_address(cfg) == "tcp://127.0.0.1:8786"
+    assert scheduler_address(settings(None)) == "tcp://10.0.0.1:8786"
+    assert scheduler_address(settings("tcp://127.0.0.1:8786")) == "tcp://127.0.0.1:8786"
 
 
 def test_failed_tasks_are_reported_and_the_others_kept(stores, tmp_path, monkeypatch):
     cfg, root = stores
     monkeypatch.delenv("DASK_SCHEDULER_ADDRESS", raising=False)
-    # a third defocus that the bank lacks: its tasks fail in select_defocus (KeyError)
+    # a third defocus that the bank lacks: its tasks fail in select_defocus (KeyError);
+    # the validation would refuse it, so it is parsed without
     sweep = {**cfg["sweep"], "defocus_m": {"start": 0.5, "stop": 1.5, "step": 0.5}}
-    bad = {**cfg, "sweep": sweep}
-    n_seeing = sweep_axes(bad)[0].size
+    bad = parse_settings({**cfg, "sweep": sweep}, validate=False)
+    n_seeing = len(bad.sweep.seeing_arcsec)
     work = tmp_path / "w.zarr"
     lines = []
     with pytest.raises(RuntimeError, match=f"{n_seeing} sweep tasks failed") as info:
@@ -143,7 +153,8 @@ def test_failed_tasks_are_reported_and_the_others_kept(stores, tmp_path, monkeyp
 def test_part_runs_cover_their_seeing_rows_only(stores, tmp_path, monkeypatch):
     cfg, root = stores
     monkeypatch.delenv("DASK_SCHEDULER_ADDRESS", raising=False)
-    seeing, defocus, _ = sweep_axes(cfg)
+    settings = as_settings(cfg)
+    seeing, defocus, _ = settings.sweep.axes()
     work = tmp_path / "part.zarr"
     done = run_full(cfg, root, work, n_workers=1, seeing_indices=[1], realizations=[0])
     assert done.shape == (1, 1, defocus.size) and done.all()
@@ -152,7 +163,7 @@ def test_part_runs_cover_their_seeing_rows_only(stores, tmp_path, monkeypatch):
     assert part.attrs["realization_indices"] == [0]
     np.testing.assert_array_equal(part["seeing"].values, seeing[[1]])
     # a work store of another part is not resumed
-    assert open_or_create_work_store(work, cfg, [0]).sum() == 0
+    assert open_or_create_work_store(work, settings, [0]).sum() == 0
     with pytest.raises(ValueError, match="ascending"):
         run_full(cfg, root, tmp_path / "x.zarr", seeing_indices=[len(seeing)])
 

@@ -65,20 +65,24 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from curvao.compute.lapclock import FFT_STAGES, StageClock
 
+if TYPE_CHECKING:
+    from curvao.config.settings import Settings
+
 REPO_CONFIG = Path(__file__).resolve().parents[2] / "config" / "config.yaml"
 
 
-def _default_config() -> dict:
-    from curvao.config.loading import load_config
+def _default_settings() -> Settings:
+    from curvao.config.settings import load_settings
 
     if not REPO_CONFIG.exists():
         raise FileNotFoundError(f"{REPO_CONFIG} not found: run from a curvao checkout")
-    return load_config(REPO_CONFIG)
+    return load_settings(REPO_CONFIG)
 
 
 def baseline_loop(system, cmat, seeing, defocus, gain, iterations):
@@ -131,23 +135,22 @@ def baseline_loop(system, cmat, seeing, defocus, gain, iterations):
     return iterations / (time.perf_counter() - t0), strehl
 
 
-def _loop_inputs(cfg: dict, defocus: float, device: str):
+def _loop_inputs(settings: Settings, defocus: float, device: str):
     from curvao.control.bank import make_bank_entry
     from curvao.system import System, make_system_dataset
 
-    system = System.from_dataset(make_system_dataset(cfg), cfg, device=device)
-    cmat = make_bank_entry(system, cfg, defocus)["command_matrix"].values
+    system = System.from_dataset(make_system_dataset(settings), settings, device=device)
+    cmat = make_bank_entry(system, settings, defocus)["command_matrix"].values
     return system, cmat
 
 
 def bench_loop(args) -> dict:
     """Single-loop figures (see the module docstring)."""
     from curvao.compute.fft import FFTProbe
-    from curvao.config.axes import sweep_axes
     from curvao.pipeline.loop_runs import run_loop
 
-    cfg = _default_config()
-    system, cmat = _loop_inputs(cfg, args.defocus, args.device)
+    settings = _default_settings()
+    system, cmat = _loop_inputs(settings, args.defocus, args.device)
     sensor = system.sensor(args.defocus)
     run_loop(system, cmat, args.seeing, args.defocus, args.gain, iterations=20, sensor=sensor)
     probe = FFTProbe(sensor.fft_engine, every=max(args.iterations // 10, 1))
@@ -173,11 +176,11 @@ def bench_loop(args) -> dict:
     if args.device == "cpu":
         mirror_s = mirror_seconds_alone(system.phase_per_volt())
         lockstep, lock_fft, lock_stages = _lockstep_seconds(
-            system, cmat, sensor, sweep_axes(cfg)[2], args
+            system, cmat, sensor, settings.sweep.axes()[2], args
         )
     out = {
         "device": args.device,
-        "pupil_pixels": int(cfg["telescope"]["pupil_pixels"]),
+        "pupil_pixels": settings.telescope.pupil_pixels,
         "subapertures": int(system.n_act),
         "defocus_m": args.defocus,
         "seeing_arcsec": args.seeing,
@@ -210,8 +213,10 @@ def bench_loop(args) -> dict:
         base_rate, base_strehl = baseline_loop(
             system, cmat, args.seeing, args.defocus, args.gain, n_base
         )
-        cfg_quiet = dict(cfg, source=dict(cfg["source"], photon_noise=False))
-        quiet = dataclasses.replace(system, cfg=cfg_quiet)
+        # a benchmark variant: the same system with photon noise off (the baseline has none)
+        quiet_source = dataclasses.replace(settings.source, photon_noise=False)
+        quiet_settings = dataclasses.replace(settings, source=quiet_source)
+        quiet = dataclasses.replace(system, settings=quiet_settings)
         ours = run_loop(quiet, cmat, args.seeing, args.defocus, args.gain, iterations=n_base)
         out.update(
             baseline_iter_per_s=base_rate,
@@ -280,8 +285,8 @@ def _lockstep_seconds(system, cmat, sensor, gains, args) -> tuple[float, float, 
     return elapsed / (n_it * gains.size), probe.seconds(), stages
 
 
-def _sweep_config(iterations: int) -> dict:
-    from curvao.config.loading import load_config
+def _sweep_settings(iterations: int) -> Settings:
+    from curvao.config.settings import load_settings
 
     overrides = {
         "loop": {"iterations": iterations, "discard_iterations": 50},
@@ -293,43 +298,42 @@ def _sweep_config(iterations: int) -> dict:
             "scheduler_address": None,
         },
     }
-    return load_config(REPO_CONFIG, overrides=overrides)
+    return load_settings(REPO_CONFIG, overrides=overrides)
 
 
-def _warm_worker(system_path: str, bank_path: str, cfg: dict) -> int:
+def _warm_worker(system_path: str, bank_path: str, settings: Settings) -> int:
     """Load the stores and plan the sensors' FFTs in a worker before the clock starts."""
-    from curvao.config.axes import sweep_axes
     from curvao.pipeline.sweep import sweep_inputs
 
-    system = sweep_inputs(system_path, bank_path, cfg).system
-    for d in sweep_axes(cfg)[1]:
+    system = sweep_inputs(system_path, bank_path, settings).system
+    for d in settings.sweep.axes()[1]:
         system.sensor(float(d))
     return os.getpid()
 
 
 def bench_sweep(args) -> dict:
     """Loop iterations per second of the sweep's tasks, one worker and all workers."""
-    from curvao.config.axes import sweep_axes
     from curvao.control.bank import write_system_and_bank
     from curvao.pipeline.cluster import make_client
     from curvao.pipeline.sweep import worker_task
 
-    cfg = _sweep_config(args.sweep_iterations)
-    seeing, defocus, gains = sweep_axes(cfg)
+    settings = _sweep_settings(args.sweep_iterations)
+    seeing, defocus, gains = settings.sweep.axes()
     tasks = [(i, j) for i in range(seeing.size) for j in range(defocus.size)]
-    loop_iters = len(tasks) * gains.size * int(cfg["loop"]["iterations"])
+    loop_iters = len(tasks) * gains.size * settings.loop.iterations
     rates = {}
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp)
-        write_system_and_bank(cfg, root)
+        write_system_and_bank(settings, root)
         paths = (str(root / "system.zarr"), str(root / "bank.zarr"))
         for workers in sorted({1, args.workers}):
             client, cluster = make_client(workers)
             try:
-                client.run(_warm_worker, *paths, cfg)
+                client.run(_warm_worker, *paths, settings)
                 t0 = time.perf_counter()
-                futures = [
-                    client.submit(worker_task, *paths, cfg, i, j, pure=False) for i, j in tasks
+                futures = [  # realisation 0, every (seeing, defocus)
+                    client.submit(worker_task, *paths, settings, 0, i, j, pure=False)
+                    for i, j in tasks
                 ]
                 client.gather(futures)
                 rates[workers] = loop_iters / (time.perf_counter() - t0)
@@ -339,7 +343,7 @@ def bench_sweep(args) -> dict:
     return {
         "sweep_tasks": len(tasks),
         "sweep_loops": len(tasks) * int(gains.size),
-        "sweep_iterations_per_loop": int(cfg["loop"]["iterations"]),
+        "sweep_iterations_per_loop": settings.loop.iterations,
         "sweep_workers": args.workers,
         "sweep_loop_iter_per_s": rates[args.workers],
         "sweep_loop_iter_per_s_one_worker": rates[1],

@@ -21,9 +21,8 @@ from pathlib import Path
 import numpy as np
 
 from curvao import __version__
-from curvao.config.hashing import stage_hash
-from curvao.config.loading import load_config
 from curvao.config.messages import ConfigError
+from curvao.config.settings import Settings, load_settings
 from curvao.control.bank import make_bank_entry, select_defocus
 from curvao.store.integrity import StoreIntegrityError
 from curvao.system import System, make_system_dataset
@@ -51,8 +50,8 @@ def _progress_printer(stream, every: float = 0.05):
     return report
 
 
-def _load_system(results: Path, cfg: dict, log) -> System:
-    """The stored system if it matches ``cfg``, else one built in memory.
+def _load_system(results: Path, settings: Settings, log) -> System:
+    """The stored system if it matches ``settings``, else one built in memory.
 
     The command never writes into ``results/``: the stores belong to the
     Snakemake pipeline, which tracks how they were made. A store it uses is checked
@@ -62,29 +61,31 @@ def _load_system(results: Path, cfg: dict, log) -> System:
     from curvao.store.zarr_io import open_store
 
     path = results / "system.zarr"
-    want = stage_hash(cfg, "system")
+    want = settings.stage_hash("system")
     if path.exists():
         ds = open_store(path, verify=False)
         if ds.attrs.get("stage_hash") == want:
             check_store(path)
-            return System.from_dataset(ds.load(), cfg)
+            return System.from_dataset(ds.load(), settings)
         log(
             f"{path} was built from another configuration (hash {ds.attrs.get('stage_hash')}, "
             f"now {want}): building the system in memory"
         )
     else:
         log(f"{path} missing: building the system in memory (`snakemake -j2 {path}` stores it)")
-    return System.from_dataset(make_system_dataset(cfg), cfg)
+    return System.from_dataset(make_system_dataset(settings), settings)
 
 
-def _command_matrix(results: Path, system: System, cfg: dict, defocus: float, log) -> np.ndarray:
+def _command_matrix(
+    results: Path, system: System, settings: Settings, defocus: float, log
+) -> np.ndarray:
     from curvao.store.integrity import check_store
     from curvao.store.zarr_io import open_store
 
     path = results / "bank.zarr"
     if path.exists():
         bank = open_store(path, verify=False)
-        if bank.attrs.get("stage_hash") == stage_hash(cfg, "bank"):
+        if bank.attrs.get("stage_hash") == settings.stage_hash("bank"):
             check_store(path)
             try:
                 return np.asarray(select_defocus(bank, defocus)["command_matrix"].values)
@@ -94,7 +95,7 @@ def _command_matrix(results: Path, system: System, cfg: dict, defocus: float, lo
             log(f"{path} was built from another configuration: calibrating in memory")
     else:
         log(f"{path} missing: calibrating at {defocus} m in memory")
-    entry = make_bank_entry(system, cfg, defocus)
+    entry = make_bank_entry(system, settings, defocus)
     return np.asarray(entry["command_matrix"].values)
 
 
@@ -116,14 +117,14 @@ def cmd_loop(args: argparse.Namespace) -> int:
     if args.seed is not None:
         overrides["seed"] = args.seed
     try:
-        run_cfg = load_config(*paths, overrides=overrides)
+        settings = load_settings(*paths, overrides=overrides)
     except ConfigError as err:
         print(f"curvao: {err}", file=sys.stderr)
         return 2
     if not 0 < args.seeing <= 5:
         print(f"curvao: --seeing {args.seeing} must lie in (0, 5] arcsec", file=sys.stderr)
         return 2
-    focal = run_cfg["telescope"]["focal_ratio"] * run_cfg["telescope"]["diameter_m"]
+    focal = settings.telescope.focal_length_m
     if not 0 < args.defocus < focal:
         print(f"curvao: --defocus {args.defocus} must lie in (0, {focal}) m", file=sys.stderr)
         return 2
@@ -134,13 +135,13 @@ def cmd_loop(args: argparse.Namespace) -> int:
 
     results = Path(args.results)
     try:
-        system = _load_system(results, run_cfg, log)
-        cmat = _command_matrix(results, system, run_cfg, args.defocus, log)
+        system = _load_system(results, settings, log)
+        cmat = _command_matrix(results, system, settings, args.defocus, log)
     except StoreIntegrityError as err:
         print(f"curvao: {err}", file=sys.stderr)
         return 2
     sensor = system.sensor(args.defocus)
-    n_it = int(run_cfg["loop"]["iterations"])
+    n_it = settings.loop.iterations
     log(
         f'loop: seeing {args.seeing}" defocus {args.defocus} m gain {args.gain} '
         f"{n_it} iterations, Fresnel grid {sensor.n} px"
@@ -165,9 +166,9 @@ def cmd_loop(args: argparse.Namespace) -> int:
         "gain": args.gain,
         "iterations": n_it,
         "discard_iterations": res.discard,
-        "magnitude": float(run_cfg["source"]["magnitude"]),
-        "seed": int(run_cfg["seed"]),
-        "science_wavelength_m": float(run_cfg["loop"]["science_wavelength_m"]),
+        "magnitude": settings.source.magnitude,
+        "seed": settings.seed,
+        "science_wavelength_m": settings.loop.science_wavelength_m,
         "residual_rms_rad": float(np.mean(res.residual_rms[res.discard :])),
         "fresnel_grid": sensor.n,
         "wall_s": wall,
@@ -181,7 +182,7 @@ def cmd_loop(args: argparse.Namespace) -> int:
             f"long-exposure Strehl at {out['science_wavelength_m'] * 1e6:.2f} um: "
             f'{res.strehl:.3f}  (seeing {args.seeing}", l = {args.defocus} m, g = {args.gain}, '
             f"{n_it} iterations, residual {out['residual_rms_rad']:.3f} rad rms at "
-            f"{run_cfg['wfs']['wavelength_m'] * 1e6:.2f} um)"
+            f"{settings.wfs.wavelength_m * 1e6:.2f} um)"
         )
     return 0
 

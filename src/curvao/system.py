@@ -1,7 +1,7 @@
 """The defocus-independent part of the AO system, built once: pupil, sub-apertures,
 bimorph influence functions and the normalised phase screen.
 
-:func:`make_system_dataset` turns a validated configuration into an
+:func:`make_system_dataset` turns the settings (:class:`curvao.config.settings.Settings`) into an
 :class:`xarray.Dataset` (stored as ``results/system.zarr``);
 :class:`System` is the in-memory view used by the calibration and the loop.
 """
@@ -17,7 +17,7 @@ import xarray as xr
 
 from curvao.atmosphere import phase_screens, screen_files
 from curvao.compute.backend import array_module
-from curvao.config.axes import defocus_values
+from curvao.config.settings import Settings
 from curvao.optics import bimorph
 from curvao.optics.pupil import make_annular_pupil, make_subaperture_map
 from curvao.pipeline.realizations import stream_key
@@ -25,45 +25,44 @@ from curvao.wfs.curvature import CurvatureSensor, make_curvature_sensor
 from curvao.wfs.fresnel import sensor_grid_size
 
 
-def _geometry(cfg: dict) -> dict:
-    tel = cfg["telescope"]
-    diameter = float(tel["diameter_m"])
-    n_pupil = int(tel["pupil_pixels"])
+def _geometry(settings: Settings) -> dict:
+    tel = settings.telescope
+    diameter = tel.diameter_m
     return {
         "diameter": diameter,
-        "dx": diameter / n_pupil,
+        "dx": diameter / tel.pupil_pixels,
         "r_outer": diameter / 2,
-        "r_inner": float(tel["obstruction_m"]) / 2,
-        "focal_length": float(tel["focal_ratio"]) * diameter,
-        "n_if": int(cfg["dm"]["influence_pixels"]),
-        "rings": [int(k) for k in cfg["wfs"]["rings"]],
+        "r_inner": tel.obstruction_m / 2,
+        "focal_length": tel.focal_ratio * diameter,
+        "n_if": settings.dm.influence_pixels,
+        "rings": list(settings.wfs.rings),
     }
 
 
-def fresnel_grids(cfg: dict) -> dict[float, int]:
+def fresnel_grids(settings: Settings) -> dict[float, int]:
     """Fresnel grid [pixels] of the sensor at every defocus of the bank [m].
 
-    The same sizes :meth:`System.sensor` builds, from the configuration alone (the
+    The same sizes :meth:`System.sensor` builds, from the settings alone (the
     workflow plans their FFTs before the bank is made).
     """
-    g = _geometry(cfg)
-    w = cfg["wfs"]
+    g = _geometry(settings)
+    w = settings.wfs
     return {
         float(d): sensor_grid_size(
             g["dx"],
-            float(w["wavelength_m"]),
+            w.wavelength_m,
             g["focal_length"],
             float(d),
             g["r_outer"],
-            float(w["outer_collection_radius"]),
-            grid=w["grid"],
+            w.outer_collection_radius,
+            grid=w.grid,
             minimum=g["n_if"],
         )
-        for d in defocus_values(cfg)
+        for d in settings.bank.defocus_values()
     }
 
 
-def sec3_screen(cfg: dict, realization: int, dx: float) -> np.ndarray:
+def sec3_screen(settings: Settings, realization: int, dx: float) -> np.ndarray:
     """The generated Sec. 3 phase screen of one realisation [rad for r0 = 1 pixel].
 
     Drawn from ``rng(stream_key([seed, 0], realization))`` (:mod:`curvao.pipeline.realizations`),
@@ -73,27 +72,26 @@ def sec3_screen(cfg: dict, realization: int, dx: float) -> np.ndarray:
 
     Parameters
     ----------
-    cfg : dict
-        Validated configuration.
+    settings : Settings
+        The configuration.
     realization : int
         Realisation number (>= 0).
     dx : float
         Pupil pixel size [m] (for the outer scale in pixels).
     """
-    atm = cfg["atmosphere"]
-    if atm.get("screen_file") and int(realization) > 0:
+    atm = settings.atmosphere
+    if atm.screen_file and int(realization) > 0:
         raise ValueError(
             "atmosphere.screen_file gives one screen only: realisations > 0 need generated "
             "screens (set realizations.count to 1, or screen_file to null)"
         )
-    shape = (int(atm["screen_pixels"][0]), int(atm["screen_pixels"][1]))
-    rng = np.random.default_rng(stream_key([int(cfg["seed"]), 0], realization))
-    l0 = atm.get("outer_scale_m")
+    rng = np.random.default_rng(stream_key([settings.seed, 0], realization))
+    l0 = atm.outer_scale_m
     return phase_screens.make_phase_screen(
-        shape,
+        atm.screen_pixels,
         rng,
-        subharmonics=int(atm["subharmonics"]),
-        outer_scale_px=None if l0 is None else float(l0) / dx,
+        subharmonics=atm.subharmonics,
+        outer_scale_px=None if l0 is None else l0 / dx,
     )
 
 
@@ -104,7 +102,7 @@ def for_realization(system: System, realization: int) -> System:
     """
     if int(realization) == 0:
         return system
-    screen = sec3_screen(system.cfg, int(realization), system.dx)
+    screen = sec3_screen(system.settings, int(realization), system.dx)
     return dataclasses.replace(system, screen=screen.astype(np.float32))
 
 
@@ -112,13 +110,13 @@ def _attrs(units: str, long_name: str, **extra) -> dict:
     return {"units": units, "long_name": long_name, **extra}
 
 
-def make_system_dataset(cfg: dict) -> xr.Dataset:
-    """Build the system dataset from a validated configuration.
+def make_system_dataset(settings: Settings) -> xr.Dataset:
+    """Build the system dataset from the settings.
 
     Parameters
     ----------
-    cfg : dict
-        Configuration (see ``config/config.yaml``).
+    settings : Settings
+        The configuration (see ``config/config.yaml``).
 
     Returns
     -------
@@ -127,13 +125,13 @@ def make_system_dataset(cfg: dict) -> xr.Dataset:
         (actuator, y, x) [m V^-1], ``subaperture_area`` (actuator) [m^2] and
         ``screen`` (screen_y, screen_x) [rad for r0 = 1 pixel].
     """
-    g = _geometry(cfg)
+    g = _geometry(settings)
     dx, n_if = g["dx"], g["n_if"]
     pupil = make_annular_pupil(n_if, dx, g["diameter"], 2 * g["r_inner"])
-    r_collect = float(cfg["wfs"]["outer_collection_radius"]) * g["r_outer"]
+    r_collect = settings.wfs.outer_collection_radius * g["r_outer"]
     n_sa = 2 * int(np.ceil(r_collect / dx)) + 3
     sa_map = make_subaperture_map(n_sa, dx, g["rings"], g["r_inner"], g["r_outer"], 0.0, r_collect)
-    rim = float(cfg["dm"]["outer_radius"]) * g["r_outer"]
+    rim = settings.dm.outer_radius * g["r_outer"]
     influence = bimorph.make_influence_functions(
         n_if,
         dx,
@@ -141,7 +139,7 @@ def make_system_dataset(cfg: dict) -> xr.Dataset:
         g["r_inner"],
         g["r_outer"],
         rim,
-        float(cfg["dm"]["laplacian_per_volt"]),
+        settings.dm.laplacian_per_volt,
         pupil_mask=pupil,
     )
     n_act = influence.shape[0]
@@ -152,13 +150,13 @@ def make_system_dataset(cfg: dict) -> xr.Dataset:
     sa_in_pupil = sa_on_pupil_grid[pupil]
     areas = np.bincount(sa_in_pupil, minlength=n_act).astype(float) * dx**2
 
-    atm = cfg["atmosphere"]
-    shape = (int(atm["screen_pixels"][0]), int(atm["screen_pixels"][1]))
-    if atm.get("screen_file"):
-        screen = screen_files.load_screen(atm["screen_file"], shape)
-        screen_source = f"file {atm['screen_file']}"
+    atm = settings.atmosphere
+    shape = atm.screen_pixels
+    if atm.screen_file:
+        screen = screen_files.load_screen(atm.screen_file, shape)
+        screen_source = f"file {atm.screen_file}"
     else:
-        screen = sec3_screen(cfg, 0, dx)
+        screen = sec3_screen(settings, 0, dx)
         screen_source = "generated (FFT + subharmonics)"
 
     c_if = (np.arange(n_if) - n_if // 2) * dx
@@ -233,43 +231,59 @@ class System:
 
     Attributes
     ----------
-    cfg : dict
-        Validated configuration.
+    settings : Settings
+        The configuration.
     pupil : ndarray of bool, shape (n_if, n_if)
     influence_pupil : ndarray of float32, shape (n_act, n_pupil)
         Influence functions on the pupil pixels [m V^-1].
     screen : ndarray of float32, shape (rows, cols)
         Normalised phase screen [rad for r0 = 1 pixel].
+    rate_hz : float
+        Frame rate of the loops run on this system [Hz]: it sets the wind's step per
+        frame and the photons per frame. ``loop.rate_hz`` for the Sec. 3 sweep;
+        the Sec. 4 system runs at ``adaptive.rate_hz``
+        (:func:`curvao.pipeline.section4.adaptive_system`).
+    device : str
+        ``"cpu"`` or ``"gpu"``.
     """
 
-    cfg: dict
+    settings: Settings
     pupil: np.ndarray
     influence_pupil: np.ndarray
     screen: np.ndarray
+    rate_hz: float
     device: str = "cpu"
 
     @classmethod
-    def from_dataset(cls, ds: xr.Dataset, cfg: dict, device: str = "cpu") -> System:
+    def from_dataset(
+        cls,
+        ds: xr.Dataset,
+        settings: Settings,
+        device: str = "cpu",
+        rate_hz: float | None = None,
+    ) -> System:
         """Build from a system dataset (see :func:`make_system_dataset`).
 
-        ``device="gpu"`` puts the sensors' and loops' arrays on a GPU with CuPy
+        ``rate_hz`` is the frame rate [Hz] (default ``loop.rate_hz``). ``device="gpu"``
+        puts the sensors' and loops' arrays on a GPU with CuPy
         (:mod:`curvao.compute.backend`); the default is the CPU.
         """
         array_module(device)  # fail here, with the install hint, if it is not available
         pupil = np.asarray(ds["pupil"].values, dtype=bool)
         infl = np.asarray(ds["influence"].values, dtype=np.float32)
         return cls(
-            cfg=cfg,
+            settings=settings,
             pupil=pupil,
             influence_pupil=np.ascontiguousarray(infl[:, pupil]),
             screen=np.asarray(ds["screen"].values, dtype=np.float32),
+            rate_hz=settings.loop.rate_hz if rate_hz is None else float(rate_hz),
             device=device,
         )
 
     @cached_property
     def geometry(self) -> dict:
         """Derived geometry: pixel size, radii, focal length [m], rings."""
-        return _geometry(self.cfg)
+        return _geometry(self.settings)
 
     @property
     def dx(self) -> float:
@@ -284,12 +298,12 @@ class System:
     @property
     def sensing_wavelength(self) -> float:
         """Sensing wavelength [m]."""
-        return float(self.cfg["wfs"]["wavelength_m"])
+        return self.settings.wfs.wavelength_m
 
     @property
     def science_wavelength(self) -> float:
         """Imaging (Strehl) wavelength [m]."""
-        return float(self.cfg["loop"]["science_wavelength_m"])
+        return self.settings.loop.science_wavelength_m
 
     @property
     def pupil_area(self) -> float:
@@ -309,25 +323,23 @@ class System:
         """Largest command [V] of the mirror's stroke limit
         (:func:`curvao.optics.bimorph.voltage_limit`
         of ``dm.min_curvature_radius_m`` and ``dm.laplacian_per_volt``)."""
-        dm = self.cfg["dm"]
-        return bimorph.voltage_limit(
-            float(dm["min_curvature_radius_m"]), float(dm["laplacian_per_volt"])
-        )
+        dm = self.settings.dm
+        return bimorph.voltage_limit(dm.min_curvature_radius_m, dm.laplacian_per_volt)
 
     def sensor(self, defocus_m: float) -> CurvatureSensor:
         """The curvature sensor for one defocus distance [m]."""
         g = self.geometry
-        w = self.cfg["wfs"]
+        w = self.settings.wfs
         return make_curvature_sensor(
             self.pupil,
             g["dx"],
-            float(w["wavelength_m"]),
+            w.wavelength_m,
             g["focal_length"],
             float(defocus_m),
             g["rings"],
             g["r_inner"],
             g["r_outer"],
-            float(w["outer_collection_radius"]),
-            grid=w["grid"],
+            w.outer_collection_radius,
+            grid=w.grid,
             xp=array_module(self.device),
         )

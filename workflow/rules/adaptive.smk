@@ -11,14 +11,15 @@
 # when a scenario has `figure: N`), MAGNITUDE_SCAN_TARGETS the scan's store and figure (none
 # when magnitude_scan is null), for rule all.
 
+from curvao.config.settings import parse_settings
 from curvao.pipeline.magnitude_scan import check_magnitude_scan
-from curvao.config.section4_checks import check_adaptive_config
 
-# Cross-checks of the adaptive section (scenario names and kinds, windows, screen length)
-# and of the magnitude scan before any job runs, like the schema checks of the Snakefile.
+# Cross-checks of the magnitude scan (its scenario configured, finite magnitudes, photon
+# noise on) before any job runs, like the schema checks of the Snakefile; those of the
+# adaptive section (curvao.config.check_adaptive_config) are part of the Snakefile's
+# validate_config. The configuration was validated there, hence validate=False.
 try:
-    check_adaptive_config(config)
-    check_magnitude_scan(config)
+    check_magnitude_scan(parse_settings(config, validate=False))
 except ConfigError as err:
     raise WorkflowError(f"invalid curvao configuration: {err}") from None
 

@@ -16,8 +16,8 @@
 from curvao.pipeline.realizations import count as realization_count
 from curvao.pipeline.sweep_store import part_hash, part_labels, store_hash
 
-SWEEP_PARTS = part_labels(config)
-SWEEP_REALIZATIONS = [str(r) for r in range(realization_count(config))]
+SWEEP_PARTS = part_labels(SETTINGS)
+SWEEP_REALIZATIONS = [str(r) for r in range(realization_count(SETTINGS))]
 
 
 def sweep_reference(wildcards):
@@ -27,7 +27,7 @@ def sweep_reference(wildcards):
     return f"results/sweep/realization_0/seeing_{wildcards.seeing}.zarr"
 
 
-if config["sweep"].get("split", "none") == "seeing":
+if SETTINGS.sweep.split == "seeing":
 
     rule sweep_part:
         input:
@@ -39,7 +39,7 @@ if config["sweep"].get("split", "none") == "seeing":
         benchmark:
             "logs/benchmarks/sweep/realization_{realization}/seeing_{seeing}.tsv"
         params:
-            config_hash=lambda wildcards: part_hash(config, int(wildcards.realization)),
+            config_hash=lambda wildcards: part_hash(SETTINGS, int(wildcards.realization)),
             work="results/work/sweep/realization_{realization}/seeing_{seeing}.zarr",
             seeing_index=lambda wildcards: int(wildcards.seeing),
             realization=lambda wildcards: int(wildcards.realization),
@@ -64,7 +64,7 @@ if config["sweep"].get("split", "none") == "seeing":
         benchmark:
             "logs/benchmarks/sweep.tsv"
         params:
-            config_hash=store_hash(config),
+            config_hash=store_hash(SETTINGS),
         log:
             "logs/sweep.log",
         threads: 1
@@ -82,7 +82,7 @@ else:
         benchmark:
             "logs/benchmarks/sweep.tsv"
         params:
-            config_hash=store_hash(config),
+            config_hash=store_hash(SETTINGS),
             work="results/work/sweep.zarr",
             seeing_index=None,
             realization=None,

@@ -2,7 +2,7 @@
 
 if __name__ == "__main__":
     smk = snakemake  # noqa: F821 (injected by Snakemake)
-    from curvao.workflow.rulescript import prepare
+    from curvao.workflow.rulescript import prepare, rule_settings
 
     log = prepare(smk)  # threads pinned before NumPy is imported
 
@@ -10,9 +10,10 @@ if __name__ == "__main__":
     from curvao.config import parse_defocus_label
     from curvao.control.bank import make_bank_entry
 
+    settings = rule_settings(smk)
     defocus_m = parse_defocus_label(smk.wildcards.defocus)
     system = store.open_store(smk.input.system).load()
-    ds = make_bank_entry(system, smk.config, defocus_m)
-    ds.attrs.update(store.provenance(smk.config, "calibration"))
+    ds = make_bank_entry(system, settings, defocus_m)
+    ds.attrs.update(store.provenance(settings, "calibration"))
     store.write_store(ds, smk.output[0])
     log.info("defocus %.3f m: wrote %s", defocus_m, smk.output[0])

@@ -2,7 +2,7 @@
 
 if __name__ == "__main__":
     smk = snakemake  # noqa: F821 (injected by Snakemake)
-    from curvao.workflow.rulescript import prepare
+    from curvao.workflow.rulescript import prepare, rule_settings
 
     # one BLAS thread per loop (dask workers inherit the environment)
     prepare(smk, threads=1, echo=True)
@@ -15,11 +15,12 @@ if __name__ == "__main__":
 
     log = logging.getLogger("curvao.pipeline.section4")
 
+    settings = rule_settings(smk)
     start = time.perf_counter()
     ds = run_k3_stage(
-        smk.input.system, smk.input.bank, smk.input.fits, smk.config, n_workers=smk.threads
+        smk.input.system, smk.input.bank, smk.input.fits, settings, n_workers=smk.threads
     )
-    ds.attrs.update(store.provenance(smk.config, "k3"))
+    ds.attrs.update(store.provenance(settings, "k3"))
     store.write_store(ds, smk.output[0])
     log.info(
         "k3 = %.4f +- %.4f from %d points (all %d realisations), sd over realisations %.4f; "

@@ -2,7 +2,7 @@
 
 if __name__ == "__main__":
     smk = snakemake  # noqa: F821 (injected by Snakemake)
-    from curvao.workflow.rulescript import prepare
+    from curvao.workflow.rulescript import prepare, rule_settings
 
     log = prepare(smk)  # threads pinned before NumPy is imported
 
@@ -13,12 +13,13 @@ if __name__ == "__main__":
     from curvao.store.schema import load_system
 
     start = time.perf_counter()
-    system = load_system(smk.input.system, smk.config)
+    settings = rule_settings(smk)
+    system = load_system(smk.input.system, settings)
 
     def progress(i: int, count: int, seeing: float) -> None:
         log.info("seeing %.3f arcsec done (%d/%d)", seeing, i + 1, count)
 
-    ds = make_longexposure_dataset(system, smk.config, progress=progress)
-    ds.attrs.update(store.provenance(smk.config, "longexposure"))
+    ds = make_longexposure_dataset(system, settings, progress=progress)
+    ds.attrs.update(store.provenance(settings, "longexposure"))
     store.write_store(ds, smk.output[0])
     log.info("wrote %s in %.1f s", smk.output[0], time.perf_counter() - start)

@@ -2,7 +2,7 @@
 
 if __name__ == "__main__":
     smk = snakemake  # noqa: F821 (injected by Snakemake)
-    from curvao.workflow.rulescript import prepare
+    from curvao.workflow.rulescript import prepare, rule_settings
 
     log = prepare(smk)  # threads pinned before NumPy is imported
 
@@ -11,6 +11,6 @@ if __name__ == "__main__":
 
     entries = [store.open_store(path) for path in smk.input]
     ds = gather_bank(entries)
-    ds.attrs.update(store.provenance(smk.config, "bank"))
+    ds.attrs.update(store.provenance(rule_settings(smk), "bank"))
     store.write_store(ds, smk.output[0])
     log.info("gathered %d entries into %s", len(entries), smk.output[0])

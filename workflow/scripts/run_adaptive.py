@@ -3,7 +3,7 @@
 
 if __name__ == "__main__":
     smk = snakemake  # noqa: F821 (injected by Snakemake)
-    from curvao.workflow.rulescript import prepare
+    from curvao.workflow.rulescript import prepare, rule_settings
 
     # one BLAS thread per loop (dask workers inherit the environment)
     prepare(smk, threads=1, echo=True)
@@ -17,6 +17,7 @@ if __name__ == "__main__":
 
     log = logging.getLogger("curvao.pipeline.section4")
 
+    settings = rule_settings(smk)
     start = time.perf_counter()
     scan = smk.rule == "magnitude_scan"
     stage = run_magnitude_scan_stage if scan else run_adaptive_stage
@@ -25,10 +26,10 @@ if __name__ == "__main__":
         smk.input.bank,
         smk.input.fits,
         smk.input.k3,
-        smk.config,
+        settings,
         n_workers=smk.threads,
     )
-    ds.attrs.update(store.provenance(smk.config, "magnitude_scan" if scan else "adaptive"))
+    ds.attrs.update(store.provenance(settings, "magnitude_scan" if scan else "adaptive"))
     store.write_store(ds, smk.output[0])
     name, what = (
         ("strehl_gained", "average Strehl gained by adjusting (adjusted - held)")

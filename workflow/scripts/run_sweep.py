@@ -3,7 +3,7 @@
 
 if __name__ == "__main__":
     smk = snakemake  # noqa: F821 (injected by Snakemake)
-    from curvao.workflow.rulescript import prepare
+    from curvao.workflow.rulescript import prepare, rule_settings
 
     # one BLAS thread per dask worker (LocalCluster workers inherit the environment)
     log = prepare(smk, threads=1, echo=True)
@@ -13,23 +13,24 @@ if __name__ == "__main__":
     from curvao.pipeline import sweep, sweep_store
     from curvao.pipeline.sweep_store import reference_from_part
 
+    settings = rule_settings(smk)
     index = smk.params.seeing_index
     realization = smk.params.realization
     part = index is not None
     reference = None
     if part and int(realization) > 0:
-        best = reference_from_part(smk.input.reference, smk.config, int(index))
+        best = reference_from_part(smk.input.reference, settings, int(index))
         reference = np.array([best])
         log.info("realisation 0's best defocus at this seeing: index %d", best)
     sweep.run_sweep(
         smk.input.system,
         smk.input.bank,
-        smk.config,
+        settings,
         smk.params.work,
         n_workers=smk.threads,
         seeing_indices=[int(index)] if part else None,
         realizations=[int(realization)] if part else None,
         reference=reference,
     )
-    sweep_store.finalize(smk.params.work, smk.output[0], smk.config, reference=reference, part=part)
+    sweep_store.finalize(smk.params.work, smk.output[0], settings, reference=reference, part=part)
     log.info("wrote %s", smk.output[0])

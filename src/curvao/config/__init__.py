@@ -1,4 +1,5 @@
-"""The configuration: reading, validation, stage hashes and the sweep's axes."""
+"""The configuration: reading, validation, stage hashes, the sweep's axes and the typed
+settings every stage takes (:class:`~curvao.config.settings.Settings`)."""
 
 from curvao.config.axes import (
     MAX_GRID_VALUES,
@@ -12,6 +13,7 @@ from curvao.config.hashing import STAGE_SECTIONS, config_hash, stage_hash
 from curvao.config.loading import DEFAULT_CONFIG, load_config
 from curvao.config.messages import ConfigError
 from curvao.config.section4_checks import check_adaptive_config, required_screen_columns
+from curvao.config.settings import Settings, load_settings, parse_settings
 from curvao.config.validate import load_schema, validate_config
 
 __all__ = [
@@ -19,13 +21,16 @@ __all__ = [
     "MAX_GRID_VALUES",
     "STAGE_SECTIONS",
     "ConfigError",
+    "Settings",
     "check_adaptive_config",
     "config_hash",
     "defocus_label",
     "defocus_values",
     "load_config",
     "load_schema",
+    "load_settings",
     "parse_defocus_label",
+    "parse_settings",
     "required_screen_columns",
     "stage_hash",
     "stepped_values",

@@ -5,19 +5,22 @@ from __future__ import annotations
 import numpy as np
 import xarray as xr
 
+from curvao.config.settings import Settings
 from curvao.control.interaction import command_matrix, interaction_matrix
 from curvao.system import System
 
 
-def make_bank_entry(system: xr.Dataset | System, cfg: dict, defocus_m: float) -> xr.Dataset:
+def make_bank_entry(
+    system: xr.Dataset | System, settings: Settings, defocus_m: float
+) -> xr.Dataset:
     """Calibrate the system at one defocus distance.
 
     Parameters
     ----------
     system : xarray.Dataset or System
         The system (see :func:`curvao.system.make_system_dataset`).
-    cfg : dict
-        Validated configuration.
+    settings : Settings
+        The configuration.
     defocus_m : float
         Defocus distance ``l`` in the f/F beam [m].
 
@@ -29,11 +32,11 @@ def make_bank_entry(system: xr.Dataset | System, cfg: dict, defocus_m: float) ->
         ``modes_kept``, ``poke_voltage`` (actuator) [V], ``fresnel_grid`` [pixels],
         ``propagation_distance`` [m]; scalar coordinate ``defocus`` [m].
     """
-    sys_ = system if isinstance(system, System) else System.from_dataset(system, cfg)
+    sys_ = system if isinstance(system, System) else System.from_dataset(system, settings)
     sensor = sys_.sensor(defocus_m)
-    cal = cfg["calibration"]
-    imat, volts = interaction_matrix(sensor.signal, sys_.phase_per_volt(), float(cal["poke_rad"]))
-    cmat, sv, kept = command_matrix(imat, float(cal["svd_threshold"]))
+    cal = settings.calibration
+    imat, volts = interaction_matrix(sensor.signal, sys_.phase_per_volt(), cal.poke_rad)
+    cmat, sv, kept = command_matrix(imat, cal.svd_threshold)
     n_sub, n_act = imat.shape
     return xr.Dataset(
         {
@@ -81,8 +84,8 @@ def make_bank_entry(system: xr.Dataset | System, cfg: dict, defocus_m: float) ->
         },
         attrs={
             "title": "curvao command-matrix bank entry",
-            "svd_threshold": float(cal["svd_threshold"]),
-            "poke_rad": float(cal["poke_rad"]),
+            "svd_threshold": cal.svd_threshold,
+            "poke_rad": cal.poke_rad,
         },
     )
 
@@ -141,8 +144,8 @@ def select_defocus(bank: xr.Dataset, defocus_m: float, tol: float = 1e-6) -> xr.
     return bank.isel(defocus=int(hit[0]))
 
 
-def write_system_and_bank(cfg: dict, root) -> System:
-    """Build the system and every command matrix of ``cfg`` into ``root`` (two stores).
+def write_system_and_bank(settings: Settings, root) -> System:
+    """Build the system and every command matrix of ``settings`` into ``root`` (two stores).
 
     ``root/system.zarr`` and ``root/bank.zarr``, with provenance: what the ``system``
     and ``bank`` rules make, in one process (for tests and benchmarks).
@@ -153,16 +156,16 @@ def write_system_and_bank(cfg: dict, root) -> System:
     """
     from pathlib import Path
 
-    from curvao.config.axes import defocus_values
     from curvao.store.zarr_io import provenance, write_store
     from curvao.system import make_system_dataset
 
     root = Path(root)
-    ds = make_system_dataset(cfg)
-    ds.attrs.update(provenance(cfg, "system"))
+    ds = make_system_dataset(settings)
+    ds.attrs.update(provenance(settings, "system"))
     write_store(ds, root / "system.zarr")
-    system = System.from_dataset(ds, cfg)
-    bank = gather_bank([make_bank_entry(system, cfg, float(d)) for d in defocus_values(cfg)])
-    bank.attrs.update(provenance(cfg, "bank"))
+    system = System.from_dataset(ds, settings)
+    entries = [make_bank_entry(system, settings, d) for d in settings.bank.defocus_m]
+    bank = gather_bank(entries)
+    bank.attrs.update(provenance(settings, "bank"))
     write_store(bank, root / "bank.zarr")
     return system

@@ -25,6 +25,7 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 import xarray as xr
 
+from curvao.config.settings import Settings
 from curvao.pipeline.defocus_law import (
     _summary,
 )
@@ -54,7 +55,7 @@ def make_adaptive_dataset(
     scenarios: Sequence[Scenario],
     plans: Mapping[tuple[int, str], ScenarioPlan],
     runs: Mapping[tuple[int, str, str], Mapping[str, np.ndarray]],
-    cfg: Mapping,
+    settings: Settings,
     k3: float,
     k3_uncertainty: float,
     k2: float,
@@ -71,7 +72,8 @@ def make_adaptive_dataset(
     runs : mapping
         ``{(realization, name, mode): run_scenario output}`` for every realisation,
         scenario and mode.
-    cfg : mapping
+    settings : Settings
+        The configuration.
     k3, k3_uncertainty, k2, k3_spread : float
         Coefficients used (recorded as attributes).
 
@@ -82,10 +84,10 @@ def make_adaptive_dataset(
         summaries over realisations; see the module notes. Scenarios shorter than the
         longest are NaN-padded.
     """
-    ad = cfg["adaptive"]
-    per = int(ad["iterations_per_seeing"])
-    rate = float(ad["rate_hz"])
-    n_real = realization_count(cfg, "adaptive")
+    ad = settings.adaptive
+    per = ad.iterations_per_seeing
+    rate = ad.rate_hz
+    n_real = realization_count(settings, "adaptive")
     reals = range(n_real)
     names = [s.name for s in scenarios]
     n_it = max(len(s.steps) for s in scenarios) * per
@@ -264,7 +266,7 @@ def make_adaptive_dataset(
         "zero_point_per": (
             "scenario",
             np.array(
-                [s.zero_point_per or str(cfg["source"]["zero_point_per"]) for s in scenarios],
+                [s.zero_point_per or settings.source.zero_point_per for s in scenarios],
                 dtype=object,
             ),
             {
@@ -304,7 +306,7 @@ def make_adaptive_dataset(
             np.arange(n_rec),
             {"units": "1", "long_name": "recorded sample"},
         )
-    ctl = ad["controller"]
+    ctl = ad.controller
     return xr.Dataset(
         data,
         coords=coords,
@@ -317,13 +319,13 @@ def make_adaptive_dataset(
             "realizations": n_real,
             "rate_hz": rate,
             "iterations_per_seeing": per,
-            "controller_start": int(ctl["start"]),
-            "controller_period": int(ctl["period"]),
-            "controller_window": int(ctl["window"]),
-            "controller_bounds_m": [float(v) for v in ctl["bounds_m"]],
-            "science_wavelength_m": float(cfg["loop"]["science_wavelength_m"]),
-            "sensing_wavelength_m": float(cfg["wfs"]["wavelength_m"]),
-            "screen": _screen_attr(cfg),
-            "photon_noise": bool(cfg["source"]["photon_noise"]),
+            "controller_start": ctl.start,
+            "controller_period": ctl.period,
+            "controller_window": ctl.window,
+            "controller_bounds_m": list(ctl.bounds_m),
+            "science_wavelength_m": settings.loop.science_wavelength_m,
+            "sensing_wavelength_m": settings.wfs.wavelength_m,
+            "screen": _screen_attr(settings),
+            "photon_noise": settings.source.photon_noise,
         },
     )

@@ -40,7 +40,6 @@ import ipaddress
 import logging
 import os
 import ssl
-from collections.abc import Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -48,6 +47,8 @@ from curvao.config.messages import ConfigError
 
 if TYPE_CHECKING:
     from distributed import Client, LocalCluster, Security
+
+    from curvao.config.settings import Settings, TlsFiles
 
 log = logging.getLogger(__name__)
 
@@ -86,10 +87,10 @@ def dask_env_name(key: str) -> str:
     return "DASK_" + key.upper().replace(".", "__").replace("-", "_")
 
 
-def scheduler_address(cfg: Mapping) -> str | None:
+def scheduler_address(settings: Settings) -> str | None:
     """Address of the dask scheduler to use: ``sweep.scheduler_address``, else
     ``DASK_SCHEDULER_ADDRESS``, else None (a LocalCluster)."""
-    return cfg["sweep"].get("scheduler_address") or os.environ.get("DASK_SCHEDULER_ADDRESS") or None
+    return settings.sweep.scheduler_address or os.environ.get("DASK_SCHEDULER_ADDRESS") or None
 
 
 def _scheme_and_host(address: str) -> tuple[str, str | None]:
@@ -143,8 +144,8 @@ def check_scheme(address: str, security: Security | None) -> None:
         )
 
 
-def _from_config(settings: Mapping) -> tuple[dict, str]:
-    paths = [str(Path(settings[key]).expanduser()) for key in SECURITY_KEYS]
+def _from_config(files: TlsFiles) -> tuple[dict, str]:
+    paths = [str(Path(getattr(files, key)).expanduser()) for key in SECURITY_KEYS]
     return dict(zip(DASK_TLS, paths, strict=True)), "sweep.security." + "/".join(SECURITY_KEYS)
 
 
@@ -167,13 +168,13 @@ def _from_dask_config() -> tuple[dict, str] | None:
     return fields, ", ".join(names)
 
 
-def client_security(cfg: Mapping, address: str | None) -> Security | None:
+def client_security(settings: Settings, address: str | None) -> Security | None:
     """The :class:`distributed.Security` of a client of the scheduler at ``address``.
 
     Parameters
     ----------
-    cfg : mapping
-        Configuration; ``sweep.security`` (``{ca_file, cert_file, key_file}`` or null).
+    settings : Settings
+        The configuration; ``sweep.security`` (``{ca_file, cert_file, key_file}`` or null).
     address : str or None
         Scheduler address (None: a LocalCluster, which needs no certificates).
 
@@ -196,8 +197,8 @@ def client_security(cfg: Mapping, address: str | None) -> Security | None:
     """
     if not address:
         return None
-    settings = cfg["sweep"].get("security")
-    found = _from_config(settings) if settings else _from_dask_config()
+    files = settings.sweep.security
+    found = _from_config(files) if files else _from_dask_config()
     if found is None:
         check_scheme(address, None)
         return None
@@ -216,12 +217,12 @@ def client_security(cfg: Mapping, address: str | None) -> Security | None:
     return security
 
 
-def scheduler_settings(cfg: Mapping) -> tuple[str | None, Security | None]:
+def scheduler_settings(settings: Settings) -> tuple[str | None, Security | None]:
     """The scheduler address (:func:`scheduler_address`) and the client's security
     (:func:`client_security`) of a stage's dask tasks; (None, None) for a LocalCluster.
     Call it before any computation: it raises :class:`ConfigError` for bad TLS settings."""
-    address = scheduler_address(cfg)
-    return address, client_security(cfg, address)
+    address = scheduler_address(settings)
+    return address, client_security(settings, address)
 
 
 def make_client(

@@ -23,6 +23,7 @@ import os
 import numpy as np
 import xarray as xr
 
+from curvao.config.settings import Settings
 from curvao.control.bank import snap
 from curvao.pipeline.sweep_optimum import (
     SWEEP_VARIABLES,
@@ -152,7 +153,7 @@ def reference_realization(fits: xr.Dataset) -> xr.Dataset:
 def make_fits_dataset(
     sweep: xr.Dataset,
     longexposure: xr.Dataset,
-    cfg: dict,
+    settings: Settings,
     sweep_path: str | os.PathLike = "sweep dataset",
     longexposure_path: str | os.PathLike = "long-exposure dataset",
 ) -> xr.Dataset:
@@ -172,8 +173,8 @@ def make_fits_dataset(
     longexposure : xarray.Dataset
         ``results/longexposure.zarr``: ``theta50`` (realization, seeing) [arcsec], same
         seeing values, at least the sweep's realisations.
-    cfg : dict
-        Validated configuration: ``telescope`` (f = focal_ratio x diameter_m, D),
+    settings : Settings
+        The configuration: ``telescope`` (f = focal_ratio x diameter_m, D),
         ``wfs.rings`` (N = their sum), ``wfs.wavelength_m``, ``loop.science_wavelength_m``.
     sweep_path, longexposure_path : str or path-like
         Names of the inputs in error messages.
@@ -205,7 +206,7 @@ def make_fits_dataset(
         _fits_one(
             sweep.sel(realization=r),
             longexposure.sel(realization=r),
-            cfg,
+            settings,
             sweep_path,
             longexposure_path,
         )
@@ -274,7 +275,7 @@ def make_fits_dataset(
     return ds
 
 
-def _fits_one(sweep: xr.Dataset, longexposure: xr.Dataset, cfg: dict, sweep_path, le_path):
+def _fits_one(sweep: xr.Dataset, longexposure: xr.Dataset, settings: Settings, sweep_path, le_path):
     """The Sec. 3 fits of one realisation (see :func:`make_fits_dataset`).
 
     The inputs are one realisation's ``strehl`` (seeing, defocus, gain) and ``theta50``
@@ -299,12 +300,12 @@ def _fits_one(sweep: xr.Dataset, longexposure: xr.Dataset, cfg: dict, sweep_path
     require(longexposure, le_path, LONGEXPOSURE_VARIABLES, ordered=False)
     _check_same_seeing(sweep, longexposure, sweep_path, le_path)
 
-    tel = cfg["telescope"]
-    diameter = float(tel["diameter_m"])
-    focal_length = float(tel["focal_ratio"]) * diameter
-    n_sub = int(sum(int(k) for k in cfg["wfs"]["rings"]))
-    lam_i = float(cfg["loop"]["science_wavelength_m"])
-    lam_s = float(cfg["wfs"]["wavelength_m"])
+    tel = settings.telescope
+    diameter = tel.diameter_m
+    focal_length = tel.focal_ratio * diameter
+    n_sub = settings.wfs.n_subapertures
+    lam_i = settings.loop.science_wavelength_m
+    lam_s = settings.wfs.wavelength_m
 
     opt = optimum(sweep)
     l0 = opt["l0"].values

@@ -39,6 +39,7 @@ from collections.abc import Mapping
 import numpy as np
 import xarray as xr
 
+from curvao.config.settings import Settings
 from curvao.control.defocus_control import eq5_abscissa, windowed_mean
 from curvao.control.loop import LoopResult
 from curvao.pipeline.defocus_law import (
@@ -48,7 +49,7 @@ from curvao.pipeline.defocus_law import (
 from curvao.pipeline.realizations import count as realization_count
 from curvao.pipeline.realizations import k3_loop_seed
 from curvao.pipeline.scenarios import _screen_attr
-from curvao.pipeline.section4 import _SEEING, FITS_VARIABLES, _loop, _n_sub, _var
+from curvao.pipeline.section4 import _SEEING, FITS_VARIABLES, _loop, _var
 from curvao.store.schema import require
 from curvao.system import System
 from curvao.wfs.curvature import CurvatureSensor
@@ -132,8 +133,8 @@ def run_k3_loop(
     ``system`` is the Sec. 4 system of the realisation (:func:`adaptive_system`);
     photon noise at ``source.magnitude``, seeded for ``realization``.
     """
-    cfg = system.cfg
-    n = int(cfg["adaptive"]["k3"]["iterations"])
+    settings = system.settings
+    n = settings.adaptive.k3.iterations
     sensor = system.sensor(defocus_m) if sensor is None else sensor
     return _loop(
         system,
@@ -142,7 +143,7 @@ def run_k3_loop(
         np.full(n, float(seeing_arcsec)),
         gain,
         None,
-        k3_loop_seed(int(cfg["seed"]), seeing_arcsec, defocus_m, gain, realization),
+        k3_loop_seed(settings.seed, seeing_arcsec, defocus_m, gain, realization),
     )
 
 
@@ -166,7 +167,7 @@ def _realization_coord(n: int, what: str) -> tuple:
 def make_k3_dataset(
     fits: xr.Dataset,
     series: Mapping[tuple[int, float], Mapping[str, np.ndarray]],
-    cfg: Mapping,
+    settings: Settings,
     fits_path: str | os.PathLike = "fits dataset",
 ) -> xr.Dataset:
     """The k3 store from the fits and the k3 loops' series.
@@ -180,8 +181,8 @@ def make_k3_dataset(
         ``{(realization, seeing): {"mirror_variance": (iterations,), "strehl":
         (iterations,)}}`` of the loops that ran, realisations ``0 .. realizations.k3 -
         1``; a (realisation, seeing) without an entry (no finite l0) gets NaN.
-    cfg : mapping
-        Validated configuration.
+    settings : Settings
+        The configuration.
 
     Returns
     -------
@@ -202,9 +203,9 @@ def make_k3_dataset(
         than two seeing values have a finite l0 and a loop.
     """
     require(fits, fits_path, FITS_VARIABLES, ordered=False)
-    k3cfg = cfg["adaptive"]["k3"]
-    n_it, start, window = (int(k3cfg[k]) for k in ("iterations", "start", "window"))
-    n_real = realization_count(cfg, "k3")
+    k3_settings = settings.adaptive.k3
+    n_it, start, window = k3_settings.iterations, k3_settings.start, k3_settings.window
+    n_real = realization_count(settings, "k3")
     seeing_values = np.asarray(fits["seeing"].values, dtype=float)
     ns = seeing_values.size
     l0 = np.asarray(fits["l0"].transpose("seeing").values, dtype=float)
@@ -224,10 +225,10 @@ def make_k3_dataset(
     for r, i in np.ndindex(n_real, ns):
         if np.all(np.isfinite(var_series[r, i])):
             est[r, i] = variance_estimates(var_series[r, i], start, window)
-    lam_s = float(cfg["wfs"]["wavelength_m"])
-    ratio = float(cfg["telescope"]["focal_ratio"])
-    n_sub = _n_sub(cfg)
-    discard = min(int(cfg["loop"]["discard_iterations"]), n_it - 1)
+    lam_s = settings.wfs.wavelength_m
+    ratio = settings.telescope.focal_ratio
+    n_sub = settings.wfs.n_subapertures
+    discard = min(settings.loop.discard_iterations, n_it - 1)
     mean, std, x = (np.full((n_real, ns), np.nan) for _ in range(3))
     strehl_mean = np.full((n_real, ns), np.nan)
     k3_r, k3_r_err = np.full(n_real, np.nan), np.full(n_real, np.nan)
@@ -373,12 +374,12 @@ def make_k3_dataset(
             "iterations": n_it,
             "start": start,
             "window": window,
-            "rate_hz": float(cfg["adaptive"]["rate_hz"]),
-            "magnitude": float(cfg["source"]["magnitude"]),
+            "rate_hz": settings.adaptive.rate_hz,
+            "magnitude": settings.source.magnitude,
             "sensing_wavelength_m": lam_s,
             "focal_ratio": ratio,
             "n_subapertures": n_sub,
-            "screen": _screen_attr(cfg),
+            "screen": _screen_attr(settings),
         },
     )
     return ds

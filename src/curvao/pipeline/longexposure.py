@@ -68,7 +68,7 @@ import numpy as np
 import scipy.fft
 import xarray as xr
 
-from curvao.config.axes import sweep_axes
+from curvao.config.settings import Settings
 from curvao.optics import focal_plane, seeing_limited
 from curvao.optics.pupil import crop, embed
 from curvao.pipeline.loop_runs import turbulence_sequence
@@ -259,7 +259,7 @@ def recentre(image: np.ndarray, centre_px: tuple[float, float]) -> np.ndarray:
 
 def make_longexposure_dataset(
     system: System,
-    cfg: dict,
+    settings: Settings,
     progress: Callable[[int, int, float], None] | None = None,
     realizations: int | None = None,
 ) -> xr.Dataset:
@@ -274,10 +274,10 @@ def make_longexposure_dataset(
     ----------
     system : System
         The system (its screen, realisation 0, and pupil).
-    cfg : dict
-        Validated configuration: ``sweep.seeing_arcsec``, ``focal_plane.exposure_iterations``,
-        ``focal_plane.oversampling``, ``loop.science_wavelength_m``, ``telescope``,
-        ``realizations.longexposure``.
+    settings : Settings
+        The configuration: ``sweep.seeing_arcsec``, ``imaging.exposure_iterations``,
+        ``imaging.oversampling``, ``telescope``, ``atmosphere.wind_speed_m_s``,
+        ``realizations.longexposure`` (the imaging wavelength is the system's).
     progress : callable, optional
         ``progress(k, count, seeing)`` after each (realisation, seeing), ``k`` counting both.
     realizations : int, optional
@@ -295,12 +295,12 @@ def make_longexposure_dataset(
     """
     from curvao.pipeline import realizations as rz
 
-    n_real = rz.count(cfg, "longexposure") if realizations is None else int(realizations)
-    seeing = sweep_axes(cfg)[0]
-    frames = int(cfg["imaging"]["exposure_iterations"])
-    oversampling = float(cfg["imaging"]["oversampling"])
-    tel = cfg["telescope"]
-    diameter, obstruction = float(tel["diameter_m"]), float(tel["obstruction_m"])
+    n_real = rz.count(settings, "longexposure") if realizations is None else int(realizations)
+    seeing = settings.sweep.axes()[0]
+    frames = settings.imaging.exposure_iterations
+    oversampling = settings.imaging.oversampling
+    tel = settings.telescope
+    diameter, obstruction = tel.diameter_m, tel.obstruction_m
     lam = system.science_wavelength
     n = system.pupil.shape[0]
     offsets = exposure_offsets(system.screen.shape[1], n, frames)
@@ -332,7 +332,7 @@ def make_longexposure_dataset(
                 progress(r * seeing.size + i, n_real * seeing.size, float(s))
 
     axis = (np.arange(n_fft) - n_fft // 2) * scale / ARCSEC
-    wind = float(cfg["atmosphere"]["wind_speed_m_s"])
+    wind = settings.atmosphere.wind_speed_m_s
     span_m = float(offsets[-1] - offsets[0]) * system.dx
     return xr.Dataset(
         {

@@ -1,4 +1,4 @@
-"""Glue between the configuration, the stored system and bank, and the closed loop."""
+"""Closed loops of the configured system: its turbulence, its settings and its photon noise."""
 
 from __future__ import annotations
 
@@ -59,14 +59,13 @@ def turbulence_sequence(
     """Phase on the pupil pixels at iteration ``t`` for a seeing at 0.5 um [arcsec].
 
     The normalised screen is scaled to ``r0`` at the sensing wavelength and
-    translated by the wind (``wind_speed / rate`` per frame, sub-pixel linear
+    translated by the wind (``wind_speed / system.rate_hz`` per frame, sub-pixel linear
     interpolation); rows are centred on the screen (:func:`moving_window_phase`).
     """
-    cfg = system.cfg
     r0 = float(seeing_to_r0(seeing_arcsec, system.sensing_wavelength))
     scale = float(np.float32(phase_screens.phase_scale(r0, system.dx)))
     step = phase_screens.shift_per_frame(
-        float(cfg["atmosphere"]["wind_speed_m_s"]), float(cfg["loop"]["rate_hz"]), system.dx
+        system.settings.atmosphere.wind_speed_m_s, system.rate_hz, system.dx
     )
     window = moving_window_phase(system, step, start_px)
     return lambda t: window(t, scale)
@@ -76,10 +75,10 @@ def _loop_settings(
     system: System, iterations: int | None, seed: int | None
 ) -> tuple[int, int, int, float]:
     """Iterations, discarded iterations, master seed and voltage limit [V] of a loop."""
-    cfg = system.cfg
-    n_it = int(cfg["loop"]["iterations"] if iterations is None else iterations)
-    discard = min(int(cfg["loop"]["discard_iterations"]), n_it - 1)
-    seed = int(cfg["seed"] if seed is None else seed)
+    loop = system.settings.loop
+    n_it = int(loop.iterations if iterations is None else iterations)
+    discard = min(loop.discard_iterations, n_it - 1)
+    seed = int(system.settings.seed if seed is None else seed)
     return n_it, discard, seed, system.voltage_limit()
 
 
@@ -134,7 +133,7 @@ def run_loop(
         gain=gain,
         iterations=n_it,
         discard=discard,
-        delay_frames=int(system.cfg["loop"]["delay_frames"]),
+        delay_frames=system.settings.loop.delay_frames,
         wavelength_ratio=system.sensing_wavelength / system.science_wavelength,
         noise=photon_noise(system, magnitude),
         rng=np.random.default_rng(loop_seed(seed, seeing_arcsec, defocus_m, gain)),
@@ -180,7 +179,7 @@ def run_loops(
         gains,
         iterations=n_it,
         discard=discard,
-        delay_frames=int(system.cfg["loop"]["delay_frames"]),
+        delay_frames=system.settings.loop.delay_frames,
         wavelength_ratio=system.sensing_wavelength / system.science_wavelength,
         noise=photon_noise(system),
         rngs=[

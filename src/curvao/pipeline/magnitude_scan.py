@@ -49,8 +49,9 @@ import numpy as np
 import xarray as xr
 
 from curvao.config.messages import ConfigError
+from curvao.config.settings import Settings
 from curvao.pipeline.adaptive_store import make_adaptive_dataset
-from curvao.pipeline.scenarios import Scenario, ScenarioPlan, expand_scenarios
+from curvao.pipeline.scenarios import Scenario, ScenarioPlan, expand_scenario
 from curvao.pipeline.section4_tasks import run_scenario_runs, section4_inputs
 from curvao.system import System
 from curvao.wfs.photons import photon_noise
@@ -88,60 +89,70 @@ _COMMON = {
 }
 
 
-def check_magnitude_scan(cfg: Mapping) -> None:
+def check_magnitude_scan(settings: Settings) -> None:
     """Cross-checks of the ``magnitude_scan`` section (the schema checked each key alone).
 
     The scenario must be one of ``adaptive.scenarios``; the magnitudes finite; photon
-    noise on (without it every magnitude gives the same loop).
+    noise on (without it every magnitude gives the same loop). :func:`scan_scenarios`
+    makes these checks, and the workflow makes them before any job runs
+    (``workflow/rules/adaptive.smk``).
+
+    Parameters
+    ----------
+    settings : Settings
+        The configuration.
 
     Raises
     ------
     ConfigError
         Naming the key, its value and what is allowed.
     """
-    scan = cfg.get("magnitude_scan")
+    scan = settings.magnitude_scan
     if scan is None:
         return
-    names = list(cfg["adaptive"]["scenarios"])
-    if scan["scenario"] not in names:
+    names = [spec.name for spec in settings.adaptive.scenarios]
+    if scan.scenario not in names:
         raise ConfigError(
-            f"config key 'magnitude_scan.scenario': {scan['scenario']!r} is not allowed (must be "
+            f"config key 'magnitude_scan.scenario': {scan.scenario!r} is not allowed (must be "
             f"a scenario of adaptive.scenarios: {', '.join(map(repr, names))})"
         )
-    bad = [m for m in scan["magnitudes"] if not math.isfinite(float(m))]
+    bad = [m for m in scan.magnitudes if not math.isfinite(m)]
     if bad:
         raise ConfigError(
             f"config key 'magnitude_scan.magnitudes': {bad[0]!r} is not allowed (must be a "
             "finite number)"
         )
-    if not cfg["source"]["photon_noise"]:
+    if not settings.source.photon_noise:
         raise ConfigError(
             "config key 'magnitude_scan': a scan is not allowed while source.photon_noise is "
             "false (every magnitude would give the same loop); set magnitude_scan to null"
         )
 
 
-def scan_scenarios(cfg: Mapping) -> list[Scenario]:
+def scan_scenarios(settings: Settings) -> list[Scenario]:
     """The scan's runs, zero point by zero point and magnitude by magnitude.
 
     Each is the configured scenario ``magnitude_scan.scenario`` with one magnitude and
     one zero-point reading, named ``<scenario>_scan_<zero point>_m<magnitude>`` (the
     name seeds the run's photon noise), with no paper figure.
+
+    Parameters
+    ----------
+    settings : Settings
+        The configuration.
+
+    Raises
+    ------
+    ConfigError
+        If ``magnitude_scan`` is null, or fails :func:`check_magnitude_scan`.
     """
-    check_magnitude_scan(cfg)
-    scan = cfg["magnitude_scan"]
+    check_magnitude_scan(settings)
+    scan = settings.magnitude_scan
     if scan is None:
         raise ConfigError("config key 'magnitude_scan' is null: no scan is configured")
-    one = {
-        "adaptive": {
-            **cfg["adaptive"],
-            "scenarios": {scan["scenario"]: cfg["adaptive"]["scenarios"][scan["scenario"]]},
-        },
-        "seed": cfg["seed"],
-    }
-    (base, *_) = expand_scenarios(one)
+    (base, *_) = expand_scenario(settings, settings.adaptive.scenario(scan.scenario))
     out = []
-    for zp, mag in itertools.product(scan["zero_points"], scan["magnitudes"]):
+    for zp, mag in itertools.product(scan.zero_points, scan.magnitudes):
         out.append(
             Scenario(
                 name=f"{base.base}_scan_{zp}_m{float(mag):g}",
@@ -201,7 +212,7 @@ def make_magnitude_scan_dataset(
     scenarios: Sequence[Scenario],
     plans: Mapping[tuple[int, str], ScenarioPlan],
     runs: Mapping[tuple[int, str, str], Mapping[str, np.ndarray]],
-    cfg: Mapping,
+    settings: Settings,
     coefficients: Mapping[str, float],
     budget: np.ndarray,
 ) -> xr.Dataset:
@@ -210,28 +221,31 @@ def make_magnitude_scan_dataset(
     Parameters
     ----------
     scenarios : sequence of Scenario
-        :func:`scan_scenarios` of ``cfg``, in its order (zero point, then magnitude).
+        :func:`scan_scenarios` of ``settings``, in its order (zero point, then magnitude).
     plans, runs : mapping
         As for :func:`curvao.pipeline.adaptive_store.make_adaptive_dataset`.
-    cfg : mapping
+    settings : Settings
+        The configuration (its ``magnitude_scan`` section must not be null).
     coefficients : mapping
         ``k3``, ``k3_uncertainty``, ``k3_spread``, ``k2`` used (attributes).
     budget : ndarray, shape (zero points, magnitudes, 2)
         :func:`photons_per_subaperture` (star, sky) of every run.
     """
-    scan = cfg["magnitude_scan"]
-    zps = [str(z) for z in scan["zero_points"]]
-    mags = [float(m) for m in scan["magnitudes"]]
+    scan = settings.magnitude_scan
+    if scan is None:
+        raise ConfigError("config key 'magnitude_scan' is null: no scan is configured")
+    zps = list(scan.zero_points)
+    mags = list(scan.magnitudes)
     shape = (len(zps), len(mags))
     expected = [f"{s.base}_scan_{z}_m{m:g}" for s in scenarios[:1] for z in zps for m in mags]
     if [s.name for s in scenarios] != expected:
-        raise ValueError("the scenarios are not those of scan_scenarios(cfg), in its order")
+        raise ValueError("the scenarios are not those of scan_scenarios(settings), in its order")
     budget = np.asarray(budget, dtype=float)
     if budget.shape != (*shape, 2):
         raise ValueError(f"budget has shape {budget.shape}, expected {(*shape, 2)}")
     c = coefficients
     ds = make_adaptive_dataset(
-        scenarios, plans, runs, cfg, c["k3"], c["k3_uncertainty"], c["k2"], c["k3_spread"]
+        scenarios, plans, runs, settings, c["k3"], c["k3_uncertainty"], c["k2"], c["k3_spread"]
     )
     out = xr.Dataset({name: _split(ds[name], shape, dims) for name, dims in SCAN_VARIABLES.items()})
     first = ds.isel(scenario=0)
@@ -271,7 +285,7 @@ def make_magnitude_scan_dataset(
     out.attrs = {
         **ds.attrs,
         "title": "curvao magnitude scan: average Strehl gained by adjusting the defocus",
-        "scenario": str(scan["scenario"]),
+        "scenario": scan.scenario,
     }
     return out
 
@@ -281,17 +295,17 @@ def run_magnitude_scan_stage(
     bank_path: str | os.PathLike,
     fits_path: str | os.PathLike,
     k3_path: str | os.PathLike,
-    cfg: Mapping,
+    settings: Settings,
     n_workers: int = 1,
     report: Callable[[str], None] | None = None,
 ) -> xr.Dataset:
     """Every run of the scan in both modes and every realisation, and the scan dataset."""
-    scenarios = scan_scenarios(cfg)
+    scenarios = scan_scenarios(settings)
     plans, runs, coefficients = run_scenario_runs(
-        system_path, bank_path, fits_path, k3_path, cfg, scenarios, n_workers, report
+        system_path, bank_path, fits_path, k3_path, settings, scenarios, n_workers, report
     )
-    system = section4_inputs(str(system_path), str(bank_path), cfg).system
+    system = section4_inputs(str(system_path), str(bank_path), settings).system
     budget = np.array(
         [[photons_per_subaperture(system, s.magnitude, s.zero_point_per)] for s in scenarios]
-    ).reshape(len(cfg["magnitude_scan"]["zero_points"]), -1, 2)
-    return make_magnitude_scan_dataset(scenarios, plans, runs, cfg, coefficients, budget)
+    ).reshape(len(settings.magnitude_scan.zero_points), -1, 2)
+    return make_magnitude_scan_dataset(scenarios, plans, runs, settings, coefficients, budget)

@@ -34,9 +34,13 @@ come from realisation 0.
 from __future__ import annotations
 
 import zlib
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from curvao.config.settings import Settings
 
 __all__ = [
     "best_index",
@@ -51,27 +55,23 @@ __all__ = [
 ]
 
 
-def count(cfg: Mapping, stage: str = "sweep") -> int:
+def count(settings: Settings, stage: str = "sweep") -> int:
     """Number of realisations of a stage.
 
     Parameters
     ----------
-    cfg : mapping
-        Validated configuration (section ``realizations``).
+    settings : Settings
+        The configuration (section ``realizations``).
     stage : {"sweep", "longexposure", "k3", "adaptive"}
         ``sweep`` (also the fits) reads ``realizations.count``; the others their own key
         (the long exposure holds at least the sweep's realisations, see the schema).
     """
-    section = cfg.get("realizations") or {}
-    key = "count" if stage == "sweep" else stage
-    if stage not in ("sweep", "longexposure", "k3", "adaptive"):
-        raise ValueError(f"unknown stage {stage!r} for realisations")
-    return int(section.get(key, section.get("count", 1)))
+    return settings.realizations.of(stage)
 
 
-def sweep_window(cfg: Mapping) -> int:
+def sweep_window(settings: Settings) -> int:
     """Half-width of the sweep's defocus window for realisations > 0 [grid steps]."""
-    return int((cfg.get("realizations") or {}).get("sweep_window", 2))
+    return settings.realizations.sweep_window
 
 
 def stream_key(key: Sequence[int], realization: int) -> list[int]:

@@ -23,13 +23,14 @@ Settings, screens and realisations: :mod:`curvao.pipeline.section4`; the store:
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 import xarray as xr
 
 from curvao.atmosphere import seeing_files, seeing_sequences
 from curvao.config.messages import ConfigError
+from curvao.config.settings import ScenarioSettings, Settings
 from curvao.control.bank import snap
 from curvao.control.defocus_control import DefocusController
 from curvao.optics import focal_plane
@@ -37,7 +38,7 @@ from curvao.pipeline.defocus_law import (
     eq4_abscissa,
 )
 from curvao.pipeline.realizations import scenario_seed
-from curvao.pipeline.section4 import _loop, _n_sub
+from curvao.pipeline.section4 import _loop
 from curvao.system import System
 from curvao.units import ARCSEC
 from curvao.wfs.curvature import CurvatureSensor
@@ -46,6 +47,7 @@ __all__ = [
     "MODES",
     "Scenario",
     "ScenarioPlan",
+    "expand_scenario",
     "expand_scenarios",
     "initial_defocus",
     "plan_scenarios",
@@ -58,10 +60,10 @@ __all__ = [
 MODES: tuple[str, ...] = ("adjusted", "held")
 
 
-def _screen_attr(cfg: Mapping) -> str:
+def _screen_attr(settings: Settings) -> str:
     return (
         f"generated, rng(stream_key([seed, 1], realization)), "
-        f"{list(cfg['adaptive']['screen_pixels'])} px"
+        f"{list(settings.adaptive.screen_pixels)} px"
     )
 
 
@@ -109,12 +111,19 @@ class Scenario:
 
 
 def scenario_steps(
-    spec: Mapping, cfg: Mapping, name: str = "scenario"
+    spec: ScenarioSettings, settings: Settings
 ) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray] | None]:
     """Seeing per step of one configured scenario, and its recording for a file.
 
     ``initial_seeing_arcsec`` (when not null) replaces the first step: the long-exposure
     image is taken at the seeing the run starts with.
+
+    Parameters
+    ----------
+    spec : ScenarioSettings
+        The scenario (an entry of ``settings.adaptive.scenarios``).
+    settings : Settings
+        The configuration (the master seed, the duration of a seeing step).
 
     Returns
     -------
@@ -123,59 +132,90 @@ def scenario_steps(
     recording : (time_s, seeing_arcsec) or None
         The samples read from the file (:func:`curvao.atmosphere.seeing_files.read_seeing_file`).
     """
-    n = int(spec["steps"])
-    kind = spec["sequence"]
+    n = spec.steps
+    kind = spec.sequence
+    name = spec.name
     recording = None
     if kind == "rising":
-        values = seeing_sequences.rising_sequence(spec["start_arcsec"], spec["stop_arcsec"], n)
+        values = seeing_sequences.rising_sequence(spec.start_arcsec, spec.stop_arcsec, n)
     elif kind == "random":
-        rng = np.random.default_rng([int(cfg["seed"]), 2, int(spec["seed_offset"])])
-        values = seeing_sequences.random_sequence(n, spec["low_arcsec"], spec["high_arcsec"], rng)
+        rng = np.random.default_rng([settings.seed, 2, spec.seed_offset])
+        values = seeing_sequences.random_sequence(n, spec.low_arcsec, spec.high_arcsec, rng)
     elif kind == "file":
-        t, s = seeing_files.read_seeing_file(spec["path"], spec["format"])
-        step_s = int(cfg["adaptive"]["iterations_per_seeing"]) / float(cfg["adaptive"]["rate_hz"])
+        t, s = seeing_files.read_seeing_file(spec.path, spec.format)
+        step_s = settings.adaptive.step_s
         try:
-            values = seeing_sequences.resample_to_steps(t, s, n, step_s, spec["mode"])
+            values = seeing_sequences.resample_to_steps(t, s, n, step_s, spec.mode)
         except ValueError as err:
-            raise ValueError(f"scenario {name!r}, {spec['path']}: {err}") from None
+            raise ValueError(f"scenario {name!r}, {spec.path}: {err}") from None
         recording = (t, s)
     else:
         raise ValueError(f"scenario {name!r}: unknown sequence {kind!r}")
     values = np.array(values, dtype=float)
-    if spec["initial_seeing_arcsec"] is not None:
-        values[0] = float(spec["initial_seeing_arcsec"])
+    if spec.initial_seeing_arcsec is not None:
+        values[0] = spec.initial_seeing_arcsec
     return values, recording
 
 
-def expand_scenarios(cfg: Mapping) -> list[Scenario]:
-    """Every configured scenario, one :class:`Scenario` per magnitude, in config order."""
-    out = []
-    for base, spec in cfg["adaptive"]["scenarios"].items():
-        steps, rec = scenario_steps(spec, cfg, base)
-        mags = [float(m) for m in spec["magnitudes"]]
-        recording = None
-        if rec is not None:
-            recording = (tuple(float(v) for v in rec[0]), tuple(float(v) for v in rec[1]))
-        for mag in mags:
-            name = str(base) if len(mags) == 1 else f"{base}_m{mag:g}"
-            out.append(
-                Scenario(
-                    name=name,
-                    base=str(base),
-                    magnitude=mag,
-                    sequence=str(spec["sequence"]),
-                    steps=tuple(float(v) for v in steps),
-                    initial_seeing=float(steps[0]),
-                    figure=None if spec["figure"] is None else int(spec["figure"]),
-                    recording=recording,
-                    zero_point_per=spec.get("zero_point_per"),
-                )
-            )
-    names = [s.name for s in out]
+def _check_run_names(runs: list[Scenario]) -> list[Scenario]:
+    names = [s.name for s in runs]
     dup = sorted({n for n in names if names.count(n) > 1})
     if dup:
         raise ConfigError(f"config key 'adaptive.scenarios': run names {dup} occur twice")
-    return out
+    return runs
+
+
+def expand_scenario(settings: Settings, spec: ScenarioSettings) -> list[Scenario]:
+    """One configured scenario, one :class:`Scenario` per magnitude, in its order.
+
+    Parameters
+    ----------
+    settings : Settings
+        The configuration.
+    spec : ScenarioSettings
+        The scenario (an entry of ``settings.adaptive.scenarios``).
+
+    Raises
+    ------
+    ConfigError
+        If two of its runs have the same name.
+    """
+    steps, rec = scenario_steps(spec, settings)
+    mags = list(spec.magnitudes)
+    recording = None
+    if rec is not None:
+        recording = (tuple(float(v) for v in rec[0]), tuple(float(v) for v in rec[1]))
+    out = []
+    for mag in mags:
+        name = spec.name if len(mags) == 1 else f"{spec.name}_m{mag:g}"
+        out.append(
+            Scenario(
+                name=name,
+                base=spec.name,
+                magnitude=mag,
+                sequence=spec.sequence,
+                steps=tuple(float(v) for v in steps),
+                initial_seeing=float(steps[0]),
+                figure=spec.figure,
+                recording=recording,
+                zero_point_per=spec.zero_point_per,
+            )
+        )
+    return _check_run_names(out)
+
+
+def expand_scenarios(settings: Settings) -> list[Scenario]:
+    """Every configured scenario, one :class:`Scenario` per magnitude, in config order
+    (:func:`expand_scenario` of each).
+
+    Raises
+    ------
+    ConfigError
+        If two runs have the same name.
+    """
+    return _check_run_names(
+        [run for spec in settings.adaptive.scenarios for run in expand_scenario(settings, spec)]
+    )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -241,17 +281,20 @@ def initial_defocus(
     """
     from curvao.pipeline.longexposure import exposure_offsets, long_exposure
 
-    cfg = system.cfg
-    frames = int(cfg["imaging"]["exposure_iterations"])
+    settings = system.settings
+    imaging, tel = settings.imaging, settings.telescope
+    frames = imaging.exposure_iterations
     offsets = exposure_offsets(system.screen.shape[1], system.pupil.shape[0], frames)
-    exp = long_exposure(
-        system, float(seeing_arcsec), offsets, float(cfg["imaging"]["oversampling"])
-    )
+    exp = long_exposure(system, float(seeing_arcsec), offsets, imaging.oversampling)
     theta = focal_plane.theta50(exp.image, exp.pixel_scale)
-    diameter = float(cfg["telescope"]["diameter_m"])
-    focal = float(cfg["telescope"]["focal_ratio"]) * diameter
+    n_sub = settings.wfs.n_subapertures
     x = eq4_abscissa(
-        theta, system.science_wavelength, system.sensing_wavelength, focal, _n_sub(cfg), diameter
+        theta,
+        system.science_wavelength,
+        system.sensing_wavelength,
+        tel.focal_length_m,
+        n_sub,
+        tel.diameter_m,
     )
     raw = float(k2) * float(x)
     return float(snap(raw, bank_defocus, bounds)), raw, theta / ARCSEC
@@ -264,8 +307,7 @@ def plan_scenarios(
     bank_defocus: Sequence[float],
 ) -> dict[str, ScenarioPlan]:
     """Gain and initial defocus of every scenario (one long exposure per initial seeing)."""
-    cfg = system.cfg
-    bounds = tuple(float(v) for v in cfg["adaptive"]["controller"]["bounds_m"])
+    bounds = system.settings.adaptive.controller.bounds_m
     k2 = float(np.asarray(fits["k2"].values).reshape(()))
     cache: dict[float, tuple[float, float, float]] = {}
     out = {}
@@ -317,27 +359,27 @@ def run_scenario(
     """
     if mode not in MODES:
         raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
-    cfg = system.cfg
-    ad = cfg["adaptive"]
-    n = len(scenario.steps) * int(ad["iterations_per_seeing"])
-    per = int(ad["iterations_per_seeing"])
+    settings = system.settings
+    ad = settings.adaptive
+    per = ad.iterations_per_seeing
+    n = len(scenario.steps) * per
     seeing_series = seeing_sequences.step_seeing(scenario.steps, per, n)
     sensor, cmat = make(plan.initial_defocus)
     controller = None
     if mode == "adjusted":
-        ctl = ad["controller"]
+        ctl = ad.controller
         controller = DefocusController(
             bank_defocus=list(bank_defocus),
             k3=float(k3),
             wavelength_s_m=system.sensing_wavelength,
-            focal_ratio=float(cfg["telescope"]["focal_ratio"]),
-            n_sub=_n_sub(cfg),
+            focal_ratio=settings.telescope.focal_ratio,
+            n_sub=settings.wfs.n_subapertures,
             make=make,
             initial=plan.initial_defocus,
-            start=int(ctl["start"]),
-            period=int(ctl["period"]),
-            window=int(ctl["window"]),
-            bounds=(float(ctl["bounds_m"][0]), float(ctl["bounds_m"][1])),
+            start=ctl.start,
+            period=ctl.period,
+            window=ctl.window,
+            bounds=ctl.bounds_m,
         )
     res = _loop(
         system,
@@ -346,7 +388,7 @@ def run_scenario(
         seeing_series,
         plan.gain,
         scenario.magnitude,
-        scenario_seed(int(cfg["seed"]), scenario.name, mode, realization),
+        scenario_seed(settings.seed, scenario.name, mode, realization),
         controller=controller,
         zero_point_per=scenario.zero_point_per,
     )

@@ -31,14 +31,14 @@ order of the tasks.
 
 from __future__ import annotations
 
-import copy
 import dataclasses
 import logging
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
 from curvao.atmosphere import phase_screens
+from curvao.config.settings import Settings
 from curvao.control.loop import LoopResult, run_closed_loop
 from curvao.pipeline.loop_runs import moving_window_phase
 from curvao.pipeline.realizations import stream_key
@@ -49,7 +49,6 @@ from curvao.wfs.photons import photon_noise
 
 __all__ = [
     "FITS_VARIABLES",
-    "adaptive_config",
     "adaptive_screen",
     "adaptive_system",
     "seeing_turbulence",
@@ -68,35 +67,11 @@ def _var(dims, data, units: str, long_name: str) -> tuple:
 
 
 # ---------------------------------------------------------------------------------------
-# configuration
-# ---------------------------------------------------------------------------------------
-
-
-def adaptive_config(cfg: Mapping) -> dict:
-    """Copy of ``cfg`` with ``loop.rate_hz`` set to ``adaptive.rate_hz``.
-
-    :func:`curvao.wfs.photons.photon_noise` and the wind step read the rate from
-    ``loop.rate_hz``, so a :class:`System` built with this copy runs at the Sec. 4 rate.
-    """
-    out = copy.deepcopy(dict(cfg))
-    out["loop"]["rate_hz"] = float(cfg["adaptive"]["rate_hz"])
-    return out
-
-
-def _n_sub(cfg: Mapping) -> int:
-    return int(sum(int(k) for k in cfg["wfs"]["rings"]))
-
-
-def _dx(cfg: Mapping) -> float:
-    return float(cfg["telescope"]["diameter_m"]) / int(cfg["telescope"]["pupil_pixels"])
-
-
-# ---------------------------------------------------------------------------------------
 # the Sec. 4 screen and turbulence
 # ---------------------------------------------------------------------------------------
 
 
-def adaptive_screen(cfg: Mapping, realization: int = 0) -> np.ndarray:
+def adaptive_screen(settings: Settings, realization: int = 0) -> np.ndarray:
     """The Sec. 4 phase screen of a realisation [rad for r0 = 1 pixel], float32.
 
     ``adaptive.screen_pixels`` (rows, columns), generated with
@@ -105,27 +80,27 @@ def adaptive_screen(cfg: Mapping, realization: int = 0) -> np.ndarray:
     ``[seed, 1]``), with ``atmosphere.subharmonics`` and ``atmosphere.outer_scale_m`` as
     the Sec. 3 screen.
     """
-    atm = cfg["atmosphere"]
-    shape = tuple(int(v) for v in cfg["adaptive"]["screen_pixels"])
-    outer = atm.get("outer_scale_m")
+    atm = settings.atmosphere
+    outer = atm.outer_scale_m
     screen = phase_screens.make_phase_screen(
-        shape,
-        np.random.default_rng(stream_key([int(cfg["seed"]), 1], realization)),
-        subharmonics=int(atm["subharmonics"]),
-        outer_scale_px=None if outer is None else float(outer) / _dx(cfg),
+        settings.adaptive.screen_pixels,
+        np.random.default_rng(stream_key([settings.seed, 1], realization)),
+        subharmonics=atm.subharmonics,
+        outer_scale_px=None if outer is None else outer / settings.telescope.pixel_size_m,
     )
     return screen.astype(np.float32)
 
 
 def adaptive_system(
-    system: System, cfg: Mapping, screen: np.ndarray | None = None, realization: int = 0
+    system: System, screen: np.ndarray | None = None, realization: int = 0
 ) -> System:
-    """The Sec. 3 system at the Sec. 4 rate (:func:`adaptive_config`) on the Sec. 4 screen
-    of ``realization`` (or on ``screen``, when given)."""
+    """The Sec. 3 system at the Sec. 4 frame rate ``adaptive.rate_hz`` on the Sec. 4
+    screen of ``realization`` (or on ``screen``, when given)."""
+    settings = system.settings
     if screen is None:
-        screen = adaptive_screen(cfg, realization)
+        screen = adaptive_screen(settings, realization)
     screen = np.asarray(screen, dtype=np.float32)
-    return dataclasses.replace(system, cfg=adaptive_config(cfg), screen=screen)
+    return dataclasses.replace(system, rate_hz=settings.adaptive.rate_hz, screen=screen)
 
 
 def seeing_turbulence(
@@ -135,7 +110,7 @@ def seeing_turbulence(
 
     The screen window moves with the wind as in
     :func:`curvao.pipeline.loop_runs.turbulence_sequence`
-    (``wind / rate`` per frame, rate from ``system.cfg['loop']['rate_hz']``) and is scaled
+    (``wind / rate`` per frame, rate ``system.rate_hz``) and is scaled
     to the seeing of iteration ``t``: ``(dx / r0_t)^(5/6)`` with ``r0_t`` the Fried
     parameter at the sensing wavelength for ``seeing_per_iteration[t]`` [arcsec at
     0.5 um]. So the phase variance goes as ``r0_t^(-5/3)``, and a seeing change rescales
@@ -147,14 +122,13 @@ def seeing_turbulence(
         ``phase(t)`` -> float32 array (n_pupil,) [rad at the sensing wavelength],
         piston removed; ``t`` must index ``seeing_per_iteration``.
     """
-    cfg = system.cfg
     values = np.asarray(seeing_per_iteration, dtype=float)
     if values.ndim != 1 or values.size == 0 or not np.all(values > 0):
         raise ValueError("seeing_per_iteration must be a non-empty 1-D array of positive seeing")
     r0 = np.asarray(seeing_to_r0(values, system.sensing_wavelength), dtype=float)
     scale = ((system.dx / r0) ** (5.0 / 6.0)).astype(np.float32)
     step = phase_screens.shift_per_frame(
-        float(cfg["atmosphere"]["wind_speed_m_s"]), float(cfg["loop"]["rate_hz"]), system.dx
+        system.settings.atmosphere.wind_speed_m_s, system.rate_hz, system.dx
     )
     window = moving_window_phase(system, step, start_px)
     return lambda t: window(t, float(scale[t]))
@@ -171,7 +145,7 @@ def _loop(
     controller=None,
     zero_point_per: str | None = None,
 ) -> LoopResult:
-    cfg = system.cfg
+    loop = system.settings.loop
     n = int(seeing_series.size)
     return run_closed_loop(
         sensor,
@@ -180,8 +154,8 @@ def _loop(
         seeing_turbulence(system, seeing_series),
         gain=float(gain),
         iterations=n,
-        discard=min(int(cfg["loop"]["discard_iterations"]), n - 1),
-        delay_frames=int(cfg["loop"]["delay_frames"]),
+        discard=min(loop.discard_iterations, n - 1),
+        delay_frames=loop.delay_frames,
         wavelength_ratio=system.sensing_wavelength / system.science_wavelength,
         noise=photon_noise(system, magnitude, zero_point_per),
         rng=np.random.default_rng(seed),

@@ -7,14 +7,13 @@ from __future__ import annotations
 import logging
 import os
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
 import xarray as xr
 
-from curvao.config.hashing import config_hash
-from curvao.config.section4_checks import check_adaptive_config
+from curvao.config.settings import Settings
 from curvao.pipeline.adaptive_store import make_adaptive_dataset
 from curvao.pipeline.cluster import scheduler_settings
 from curvao.pipeline.defocus_law import (
@@ -50,20 +49,29 @@ log = logging.getLogger("curvao.pipeline.section4_tasks")
 # ---------------------------------------------------------------------------------------
 
 
-def section4_inputs(system_path: str, bank_path: str, cfg: Mapping) -> WorkerInputs:
+def section4_inputs(system_path: str, bank_path: str, settings: Settings) -> WorkerInputs:
     """The Sec. 4 system (:func:`curvao.pipeline.section4.adaptive_system`), its systems
     on the other realisations' screens, the bank and the sensors, kept in this process
-    (:func:`curvao.pipeline.tasks.worker_cached`)."""
-    key = (str(system_path), str(bank_path), config_hash(cfg))
+    (:func:`curvao.pipeline.tasks.worker_cached`).
+
+    Parameters
+    ----------
+    system_path, bank_path : str
+        The system and bank stores.
+    settings : Settings
+        The configuration. The kept inputs are those of equal settings (the whole of
+        them, not only their hash: a derived settings object keeps its parent's hashes).
+    """
+    key = (str(system_path), str(bank_path), settings)
     return worker_cached(
         "section4",
         key,
         lambda: WorkerInputs.read(
             str(system_path),
             str(bank_path),
-            cfg,
-            for_realization=lambda system, r: adaptive_system(system, cfg, realization=r),
-            adapt=lambda system: adaptive_system(system, cfg),
+            settings,
+            for_realization=lambda system, r: adaptive_system(system, realization=r),
+            adapt=adaptive_system,
         ),
     )
 
@@ -71,7 +79,7 @@ def section4_inputs(system_path: str, bank_path: str, cfg: Mapping) -> WorkerInp
 def k3_task(
     system_path: str,
     bank_path: str,
-    cfg: Mapping,
+    settings: Settings,
     seeing_arcsec: float,
     defocus: float,
     gain: float,
@@ -79,7 +87,7 @@ def k3_task(
 ) -> tuple[int, float, dict[str, np.ndarray], float]:
     """Worker task: one k3 loop; returns (realization, seeing, series, seconds)."""
     t0 = time.perf_counter()
-    ctx = section4_inputs(system_path, bank_path, cfg)
+    ctx = section4_inputs(system_path, bank_path, settings)
     sensor, cmat = ctx.make(defocus)
     res = run_k3_loop(
         ctx.system_of(realization), cmat, seeing_arcsec, defocus, gain, sensor=sensor,
@@ -92,7 +100,7 @@ def k3_task(
 def scenario_task(
     system_path: str,
     bank_path: str,
-    cfg: Mapping,
+    settings: Settings,
     scenario: Scenario,
     mode: str,
     plan: ScenarioPlan,
@@ -101,7 +109,7 @@ def scenario_task(
 ) -> tuple[int, str, str, dict[str, np.ndarray], float]:
     """Worker task: one scenario run; returns (realization, name, mode, series, seconds)."""
     t0 = time.perf_counter()
-    ctx = section4_inputs(system_path, bank_path, cfg)
+    ctx = section4_inputs(system_path, bank_path, settings)
     out = run_scenario(
         ctx.system_of(realization), scenario, mode, plan, k3, ctx.make, ctx.bank_defocus,
         realization,
@@ -109,19 +117,19 @@ def scenario_task(
     return int(realization), scenario.name, mode, out, time.perf_counter() - t0
 
 
-def describe_loops(cfg: Mapping, loops: Sequence[tuple[float, int]]) -> str:
+def describe_loops(settings: Settings, loops: Sequence[tuple[float, int]]) -> str:
     """One line: the number of loops, their iterations, and the iterations per Fresnel grid.
 
     Parameters
     ----------
-    cfg : mapping
-        Validated configuration (the grids of :func:`curvao.system.fresnel_grids`).
+    settings : Settings
+        The configuration (the grids of :func:`curvao.system.fresnel_grids`).
     loops : sequence of (defocus [m], iterations)
         One entry per loop; a defocus outside the bank counts as grid 0.
     """
     from curvao.system import fresnel_grids
 
-    grids = fresnel_grids(dict(cfg))
+    grids = fresnel_grids(settings)
     bank = np.array(sorted(grids))
     by_grid: dict[int, int] = {}
     for defocus, iterations in loops:
@@ -147,32 +155,31 @@ def run_k3_stage(
     system_path: str | os.PathLike,
     bank_path: str | os.PathLike,
     fits_path: str | os.PathLike,
-    cfg: Mapping,
+    settings: Settings,
     n_workers: int = 1,
     report: Callable[[str], None] | None = None,
 ) -> xr.Dataset:
     """The k3 loops of every realisation and every seeing of ``fits.zarr`` with a finite
     l0, and the k3 dataset."""
     report = report or log.info
-    check_adaptive_config(cfg)
-    scheduler = scheduler_settings(cfg)  # a bad TLS setting stops here
+    scheduler = scheduler_settings(settings)  # a bad TLS setting stops here
     fits = reference_realization(_open(fits_path))
     require(fits, fits_path, FITS_VARIABLES, ordered=False)
     s = np.asarray(fits["seeing"].values, dtype=float)
     l0 = np.asarray(fits["l0"].transpose("seeing").values, dtype=float)
     g0 = np.asarray(fits["g0"].transpose("seeing").values, dtype=float)
-    n_real = realization_count(cfg, "k3")
+    n_real = realization_count(settings, "k3")
     order = [i for i in np.argsort(l0) if np.isfinite(l0[i]) and np.isfinite(g0[i])]
     tasks = [
-        (str(system_path), str(bank_path), dict(cfg), float(s[i]), float(l0[i]), float(g0[i]), r)
+        (str(system_path), str(bank_path), settings, float(s[i]), float(l0[i]), float(g0[i]), r)
         for r in range(n_real)  # realisation by realisation: a worker keeps few screens
         for i in order  # small defocus (large Fresnel grid) first
     ]
-    n_it = int(cfg["adaptive"]["k3"]["iterations"])
+    n_it = settings.adaptive.k3.iterations
     report(
         f"k3: {len(order)} seeing values x {n_real} realisations: "
-        + describe_loops(cfg, [(t[4], n_it) for t in tasks])
-        + f"; Sec. 4 screen {list(cfg['adaptive']['screen_pixels'])} px per realisation"
+        + describe_loops(settings, [(t[4], n_it) for t in tasks])
+        + f"; Sec. 4 screen {list(settings.adaptive.screen_pixels)} px per realisation"
     )
     with TaskRunner(n_workers, scheduler) as runner:
         out = runner.map(
@@ -181,7 +188,7 @@ def run_k3_stage(
             report,
             lambda r: f"k3 loop at {r[1]:.3f} arcsec, realisation {r[0]}",
         )
-    return make_k3_dataset(fits, {(r[0], r[1]): r[2] for r in out}, cfg, fits_path)
+    return make_k3_dataset(fits, {(r[0], r[1]): r[2] for r in out}, settings, fits_path)
 
 
 def run_scenario_runs(
@@ -189,7 +196,7 @@ def run_scenario_runs(
     bank_path: str | os.PathLike,
     fits_path: str | os.PathLike,
     k3_path: str | os.PathLike,
-    cfg: Mapping,
+    settings: Settings,
     scenarios: Sequence[Scenario],
     n_workers: int = 1,
     report: Callable[[str], None] | None = None,
@@ -210,8 +217,7 @@ def run_scenario_runs(
     from curvao.pipeline.longexposure import image_grid_size
 
     report = report or log.info
-    check_adaptive_config(cfg)
-    scheduler = scheduler_settings(cfg)  # a bad TLS setting stops here
+    scheduler = scheduler_settings(settings)  # a bad TLS setting stops here
     fits = reference_realization(_open(fits_path))
     require(fits, fits_path, {**FITS_VARIABLES, "k2": ()}, ordered=False)
     k3ds = _open(k3_path)
@@ -226,14 +232,14 @@ def run_scenario_runs(
         "k3_spread": scalar(k3ds, "k3_spread"),
         "k2": scalar(fits, "k2"),
     }
-    n_real = realization_count(cfg, "adaptive")
-    ctx = section4_inputs(str(system_path), str(bank_path), cfg)
-    im = cfg["imaging"]
+    n_real = realization_count(settings, "adaptive")
+    ctx = section4_inputs(str(system_path), str(bank_path), settings)
+    im = settings.imaging
     initial = sorted({round(sc.initial_seeing, 9) for sc in scenarios})
     report(
         f"initial defocus: {n_real} realisations x {len(initial)} initial seeing values = "
-        f"{n_real * len(initial)} long exposures of {im['exposure_iterations']} frames on a "
-        f"{image_grid_size(ctx.system.pupil, float(im['oversampling']))} px pupil grid"
+        f"{n_real * len(initial)} long exposures of {im.exposure_iterations} frames on a "
+        f"{image_grid_size(ctx.system.pupil, im.oversampling)} px pupil grid"
     )
     t0 = time.perf_counter()
     plans = {}
@@ -250,16 +256,16 @@ def run_scenario_runs(
         )
     report(f"initial defocus of {len(scenarios)} runs in {time.perf_counter() - t0:.1f} s")
     tasks = [
-        (str(system_path), str(bank_path), dict(cfg), sc, mode, plans[(r, sc.name)],
+        (str(system_path), str(bank_path), settings, sc, mode, plans[(r, sc.name)],
          coefficients["k3"], r)
         for r in range(n_real)  # realisation by realisation: a worker keeps few screens
         for sc in scenarios
         for mode in MODES
     ]  # fmt: skip
-    per = int(cfg["adaptive"]["iterations_per_seeing"])
+    per = settings.adaptive.iterations_per_seeing
     report(
         f"{len(scenarios)} scenario runs x {len(MODES)} modes x {n_real} realisations: "
-        + describe_loops(cfg, [(t[5].initial_defocus, len(t[3].steps) * per) for t in tasks])
+        + describe_loops(settings, [(t[5].initial_defocus, len(t[3].steps) * per) for t in tasks])
         + " (adjusted runs counted at their initial defocus)"
     )
     with TaskRunner(n_workers, scheduler) as runner:
@@ -280,15 +286,15 @@ def run_adaptive_stage(
     bank_path: str | os.PathLike,
     fits_path: str | os.PathLike,
     k3_path: str | os.PathLike,
-    cfg: Mapping,
+    settings: Settings,
     n_workers: int = 1,
     report: Callable[[str], None] | None = None,
 ) -> xr.Dataset:
     """Every scenario in both modes and every realisation, and the scenario dataset."""
-    scenarios = expand_scenarios(cfg)
+    scenarios = expand_scenarios(settings)
     plans, runs, c = run_scenario_runs(
-        system_path, bank_path, fits_path, k3_path, cfg, scenarios, n_workers, report
+        system_path, bank_path, fits_path, k3_path, settings, scenarios, n_workers, report
     )
     return make_adaptive_dataset(
-        scenarios, plans, runs, cfg, c["k3"], c["k3_uncertainty"], c["k2"], c["k3_spread"]
+        scenarios, plans, runs, settings, c["k3"], c["k3_uncertainty"], c["k2"], c["k3_spread"]
     )

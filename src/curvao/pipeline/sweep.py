@@ -47,8 +47,8 @@ import numpy as np
 
 from curvao.compute.fft import FFTProbe
 from curvao.compute.lapclock import StageClock
-from curvao.config.axes import sweep_axes
 from curvao.config.hashing import config_hash
+from curvao.config.settings import Settings
 from curvao.pipeline import realizations as rz
 from curvao.pipeline.cluster import scheduler_settings
 from curvao.pipeline.loop_runs import run_loops
@@ -107,8 +107,7 @@ def run_task(
     fewer where it was stopped early; not stored). ``sensor``, ``progress`` and
     ``clock`` as :func:`curvao.pipeline.loop_runs.run_loops`; ``system`` holds the realisation's
     screen (:meth:`curvao.pipeline.tasks.WorkerInputs.system_of`)."""
-    ratio = float(system.cfg["sweep"]["divergence_ratio"])
-    abort = system.cfg["sweep"].get("abort_ratio")
+    ratio = system.settings.sweep.divergence_ratio
     results = run_loops(
         system,
         cmat,
@@ -116,7 +115,7 @@ def run_task(
         defocus,
         gains,
         sensor=sensor,
-        abort_ratio=None if abort is None else float(abort),
+        abort_ratio=system.settings.sweep.abort_ratio,
         progress=progress,
         clock=clock,
         realization=realization,
@@ -133,18 +132,18 @@ def run_task(
 # worker side: inputs loaded once per worker process
 
 
-def sweep_inputs(system_path: str, bank_path: str, cfg: dict) -> WorkerInputs:
+def sweep_inputs(system_path: str, bank_path: str, settings: Settings) -> WorkerInputs:
     """The Sec. 3 system and bank, read once per worker process and configuration, and the
     systems on the other realisations' screens (:func:`curvao.system.for_realization`),
     kept for the next tasks (:func:`curvao.pipeline.tasks.worker_cached`)."""
-    key = (system_path, bank_path, config_hash(cfg))
+    key = (system_path, bank_path, settings.config_hash)
     return worker_cached(
-        "sweep", key, lambda: WorkerInputs.read(system_path, bank_path, cfg, for_realization)
+        "sweep", key, lambda: WorkerInputs.read(system_path, bank_path, settings, for_realization)
     )
 
 
 def worker_task(
-    system_path: str, bank_path: str, cfg: dict, r: int, i: int, j: int
+    system_path: str, bank_path: str, settings: Settings, r: int, i: int, j: int
 ) -> tuple[int, int, int, dict[str, np.ndarray], float, float, dict[str, float]]:
     """Dask task: run task (realisation r, seeing i, defocus j) from the stores.
 
@@ -166,12 +165,12 @@ def worker_task(
         The loops' seconds [s] by stage (:mod:`curvao.compute.lapclock`), the FFT timing left out.
     """
     t0 = time.perf_counter()
-    inputs = sweep_inputs(system_path, bank_path, cfg)
+    inputs = sweep_inputs(system_path, bank_path, settings)
     system = inputs.system_of(r)
-    seeing, defocus, gains = sweep_axes(cfg)
+    seeing, defocus, gains = settings.sweep.axes()
     cmat = inputs.command_matrix(float(defocus[j]))
     sensor = system.sensor(float(defocus[j]))
-    n_it = int(cfg["loop"]["iterations"])
+    n_it = settings.loop.iterations
     probe = FFTProbe(sensor.fft_engine, every=max(n_it // 10, 1), repeats=5)
     probe.burst()
     burst = probe.spent  # before the loops, so not on the clock
@@ -251,13 +250,13 @@ def _check_workers(client, paths: list[str]) -> int:
     return len(replies)
 
 
-def task_cost(cfg: dict, tasks: Sequence[tuple[int, int, int]]) -> dict[int, int]:
+def task_cost(settings: Settings, tasks: Sequence[tuple[int, int, int]]) -> dict[int, int]:
     """Loop iterations of ``tasks`` (realisation, seeing, defocus) per Fresnel grid [px]."""
     from curvao.system import fresnel_grids
 
-    _, defocus, gains = sweep_axes(cfg)
-    grids = fresnel_grids(cfg)
-    per_task = int(cfg["loop"]["iterations"]) * gains.size
+    _, defocus, gains = settings.sweep.axes()
+    grids = fresnel_grids(settings)
+    per_task = settings.loop.iterations * gains.size
     out: dict[int, int] = {}
     for _, _, j in tasks:
         n = grids.get(float(defocus[j]), 0)  # 0: not a defocus of the bank (the task fails)
@@ -265,12 +264,12 @@ def task_cost(cfg: dict, tasks: Sequence[tuple[int, int, int]]) -> dict[int, int
     return dict(sorted(out.items()))
 
 
-def describe_cost(cfg: dict, tasks: Sequence[tuple[int, int, int]], workers: int) -> str:
+def describe_cost(settings: Settings, tasks: Sequence[tuple[int, int, int]], workers: int) -> str:
     """One line: the tasks' loop iterations per grid and, where the FFT plans recorded
     their time per iteration (``results/fft_plans.json``), the FFT floor on ``workers``."""
     import json
 
-    cost = task_cost(cfg, tasks)
+    cost = task_cost(settings, tasks)
     parts = ", ".join(f"{n} px: {it / 1e6:.2f} M" for n, it in cost.items())
     line = f"{len(tasks)} tasks, loop iterations by grid {parts}"
     plans = Path("results/fft_plans.json")
@@ -288,10 +287,10 @@ def describe_cost(cfg: dict, tasks: Sequence[tuple[int, int, int]], workers: int
     return line
 
 
-def task_order(cfg: dict, todo: list[tuple[int, int, int]]) -> list[tuple[int, int, int]]:
+def task_order(settings: Settings, todo: list[tuple[int, int, int]]) -> list[tuple[int, int, int]]:
     """Expensive tasks (small defocus: large Fresnel grid) first, for load balance; then
     by realisation and seeing."""
-    _, defocus, _ = sweep_axes(cfg)
+    _, defocus, _ = settings.sweep.axes()
     return sorted(todo, key=lambda t: (defocus[t[2]], t[0], t[1]))
 
 
@@ -311,7 +310,7 @@ def _check_indices(values: Sequence[int] | None, n: int, what: str) -> list[int]
 def run_sweep(
     system_path: str | Path,
     bank_path: str | Path,
-    cfg: dict,
+    settings: Settings,
     work_path: str | Path,
     n_workers: int = 1,
     max_tasks: int | None = None,
@@ -327,8 +326,8 @@ def run_sweep(
     system_path, bank_path : path
         The system and bank stores. On an existing dask cluster the workers open them at
         the same (absolute) path, so they must be on a shared file system.
-    cfg : dict
-        Validated configuration.
+    settings : Settings
+        The configuration.
     work_path : path
         Work store (created or resumed).
     n_workers : int
@@ -360,27 +359,26 @@ def run_sweep(
     system_path = str(Path(system_path).absolute())
     bank_path = str(Path(bank_path).absolute())
     report = report or log.info
-    seeing = sweep_axes(cfg)[0]
-    rows = _check_indices(seeing_indices, seeing.size, "seeing_indices")
-    reals = _check_indices(realizations, rz.count(cfg), "realizations")
+    rows = _check_indices(seeing_indices, len(settings.sweep.seeing_arcsec), "seeing_indices")
+    reals = _check_indices(realizations, rz.count(settings), "realizations")
     if 0 not in reals and reference is None:
         raise ValueError("a part without realisation 0 needs realisation 0's optimum (reference)")
-    half = rz.sweep_window(cfg)
-    address, security = scheduler_settings(cfg)  # a bad TLS setting stops here
-    open_or_create_work_store(work_path, cfg, rows, reals)
+    half = rz.sweep_window(settings)
+    address, security = scheduler_settings(settings)  # a bad TLS setting stops here
+    open_or_create_work_store(work_path, settings, rows, reals)
 
     def plan() -> list[tuple[int, int, int]]:
         done, strehl = read_state(work_path)
         return needed_tasks(done, strehl, reals, reference, half)[0]
 
-    todo = task_order(cfg, plan())
+    todo = task_order(settings, plan())
     done, _ = read_state(work_path)
     if not todo:
         report(f"sweep: {int(done.sum())} tasks done, nothing to run")
         return done
     runner = TaskRunner(n_workers, (address, security), in_process=False).start()
     client = runner.client
-    h = config_hash({"parts": [part_hash(cfg, r) for r in reals]})
+    h = config_hash({"parts": [part_hash(settings, r) for r in reals]})
     submitted: set[tuple[int, int, int]] = set()
     budget = [len(todo) + 10**9 if max_tasks is None else int(max_tasks)]
 
@@ -396,7 +394,7 @@ def run_sweep(
                     worker_task,
                     system_path,
                     bank_path,
-                    cfg,
+                    settings,
                     reals[a],
                     rows[i],
                     j,
@@ -416,7 +414,7 @@ def run_sweep(
             f"sweep: {int(done.sum())} tasks done, {len(todo)} ready to run on {where}"
             + ("" if reals == [0] else " (more are planned as realisation 0's rows finish)")
         )
-        report(f"sweep: estimated cost: {describe_cost(cfg, todo, workers)}")
+        report(f"sweep: estimated cost: {describe_cost(settings, todo, workers)}")
         row_of_r = {r: a for a, r in enumerate(reals)}
         row_of_i = {i: k for k, i in enumerate(rows)}
         pending = runner.as_completed(submit(todo))
@@ -444,7 +442,7 @@ def run_sweep(
             for name, sec in stages.items():
                 stage_s[name] = stage_s.get(name, 0.0) + sec
             if not failed:
-                for new in submit(task_order(cfg, plan())):
+                for new in submit(task_order(settings, plan())):
                     pending.add(new)
             elapsed = time.perf_counter() - t0
             left = pending.count()

@@ -13,11 +13,12 @@ realisation > 0, the defocus window of :func:`curvao.pipeline.realizations.neede
 realisation 0's best defocus. A store is *complete* when every needed task is done; its
 other tasks stay NaN with ``done`` False.
 
-Identity: a part of realisation 0 carries the sweep's :func:`curvao.config.hashing.stage_hash`
-(it depends on nothing else); a part of realisation ``r > 0`` :func:`part_hash` (also
-``r`` and the window); the final store :func:`store_hash` (also the number of
-realisations). Part stores of realisation 0 written before realisations existed (dims
-(seeing, defocus, gain), no ``realization_indices``) are read as realisation 0.
+Identity: a part of realisation 0 carries the sweep's stage hash
+(:meth:`curvao.config.settings.Settings.stage_hash`; it depends on nothing else); a part
+of realisation ``r > 0`` :func:`part_hash` (also ``r`` and the window); the final store
+:func:`store_hash` (also the number of realisations). Part stores of realisation 0
+written before realisations existed (dims (seeing, defocus, gain), no
+``realization_indices``) are read as realisation 0.
 """
 
 from __future__ import annotations
@@ -31,8 +32,8 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
-from curvao.config.axes import sweep_axes
-from curvao.config.hashing import config_hash, stage_hash
+from curvao.config.hashing import config_hash
+from curvao.config.settings import Settings
 from curvao.pipeline import realizations as rz
 
 log = logging.getLogger("curvao.pipeline.sweep")
@@ -71,33 +72,37 @@ DIMS = ("realization", "seeing", "defocus", "gain")
 # identity
 
 
-def part_hash(cfg: dict, realization: int) -> str:
+def part_hash(settings: Settings, realization: int) -> str:
     """Identity of the sweep's tasks of one realisation (16 hex digits).
 
-    Realisation 0: :func:`curvao.config.hashing.stage_hash` of the sweep. Realisation ``r > 0``
-    depends also on ``r`` and on ``realizations.sweep_window``.
+    Realisation 0: the sweep's stage hash (``settings.stage_hash("sweep")``). Realisation
+    ``r > 0`` depends also on ``r`` and on ``realizations.sweep_window``.
     """
-    base = stage_hash(cfg, "sweep")
+    base = settings.stage_hash("sweep")
     if int(realization) == 0:
         return base
     return config_hash(
-        {"sweep": base, "realization": int(realization), "sweep_window": rz.sweep_window(cfg)}
-    )
-
-
-def store_hash(cfg: dict) -> str:
-    """Identity of the complete sweep store: the sweep and its realisations."""
-    return config_hash(
         {
-            "sweep": stage_hash(cfg, "sweep"),
-            "count": rz.count(cfg),
-            "sweep_window": rz.sweep_window(cfg),
+            "sweep": base,
+            "realization": int(realization),
+            "sweep_window": rz.sweep_window(settings),
         }
     )
 
 
-def _work_hash(cfg: dict, realizations: Sequence[int]) -> str:
-    return config_hash({"parts": [part_hash(cfg, r) for r in realizations]})
+def store_hash(settings: Settings) -> str:
+    """Identity of the complete sweep store: the sweep and its realisations."""
+    return config_hash(
+        {
+            "sweep": settings.stage_hash("sweep"),
+            "count": rz.count(settings),
+            "sweep_window": rz.sweep_window(settings),
+        }
+    )
+
+
+def _work_hash(settings: Settings, realizations: Sequence[int]) -> str:
+    return config_hash({"parts": [part_hash(settings, r) for r in realizations]})
 
 
 # ---------------------------------------------------------------------------
@@ -166,9 +171,9 @@ def reference_best(done: np.ndarray, strehl: np.ndarray, realizations: Sequence[
     return out
 
 
-def reference_from_part(path: str | Path, cfg: dict, seeing_index: int) -> int:
+def reference_from_part(path: str | Path, settings: Settings, seeing_index: int) -> int:
     """Realisation 0's best defocus index at one seeing, from its finished part store."""
-    ds = read_part(path, cfg)
+    ds = read_part(path, settings)
     if int(seeing_index) not in ds.attrs["seeing_indices"] or ds.attrs["realization_indices"] != [
         0
     ]:
@@ -187,8 +192,8 @@ def reference_from_part(path: str | Path, cfg: dict, seeing_index: int) -> int:
 # datasets and work stores
 
 
-def _coords(cfg: dict, realizations: Sequence[int]) -> dict:
-    seeing, defocus, gains = sweep_axes(cfg)
+def _coords(settings: Settings, realizations: Sequence[int]) -> dict:
+    seeing, defocus, gains = settings.sweep.axes()
     return {
         "realization": (
             "realization",
@@ -205,13 +210,15 @@ def _coords(cfg: dict, realizations: Sequence[int]) -> dict:
     }
 
 
-def empty_sweep_dataset(cfg: dict, realizations: Sequence[int] | None = None) -> xr.Dataset:
+def empty_sweep_dataset(
+    settings: Settings, realizations: Sequence[int] | None = None
+) -> xr.Dataset:
     """The sweep dataset of ``realizations`` (default: all) with fill values and
     ``done = False``."""
     if realizations is None:
-        realizations = range(rz.count(cfg))
+        realizations = range(rz.count(settings))
     realizations = [int(r) for r in realizations]
-    seeing, defocus, gains = sweep_axes(cfg)
+    seeing, defocus, gains = settings.sweep.axes()
     shape = (len(realizations), seeing.size, defocus.size, gains.size)
     data = {}
     for name, (units, long_name, dtype) in RESULT_VARIABLES.items():
@@ -229,20 +236,20 @@ def empty_sweep_dataset(cfg: dict, realizations: Sequence[int] | None = None) ->
             "realisations > 0 run only a defocus window around the optimum, NaN elsewhere",
         },
     )
-    loop = cfg["loop"]
+    loop = settings.loop
     return xr.Dataset(
         data,
-        coords=_coords(cfg, realizations),
+        coords=_coords(settings, realizations),
         attrs={
             "title": "curvao Sec. 3 sweep: closed loops over seeing x defocus x gain",
-            "iterations": int(loop["iterations"]),
-            "discard_iterations": int(loop["discard_iterations"]),
-            "magnitude": float(cfg["source"]["magnitude"]),
-            "science_wavelength_m": float(loop["science_wavelength_m"]),
-            "sensing_wavelength_m": float(cfg["wfs"]["wavelength_m"]),
-            "rate_hz": float(loop["rate_hz"]),
-            "divergence_ratio": float(cfg["sweep"]["divergence_ratio"]),
-            "sweep_window": rz.sweep_window(cfg),
+            "iterations": loop.iterations,
+            "discard_iterations": loop.discard_iterations,
+            "magnitude": settings.source.magnitude,
+            "science_wavelength_m": loop.science_wavelength_m,
+            "sensing_wavelength_m": settings.wfs.wavelength_m,
+            "rate_hz": loop.rate_hz,
+            "divergence_ratio": settings.sweep.divergence_ratio,
+            "sweep_window": rz.sweep_window(settings),
         },
     )
 
@@ -261,7 +268,7 @@ def _write_zarr(ds: xr.Dataset, path: Path, encoding: dict) -> None:
 
 def open_or_create_work_store(
     path: Path,
-    cfg: dict,
+    settings: Settings,
     seeing_indices: Sequence[int] | None = None,
     realizations: Sequence[int] | None = None,
 ) -> np.ndarray:
@@ -271,8 +278,8 @@ def open_or_create_work_store(
     ----------
     path : Path
         The work store.
-    cfg : dict
-        Validated configuration.
+    settings : Settings
+        The configuration.
     seeing_indices : sequence of int, optional
         Only these seeing values (ascending indices of the sweep's seeing axis). None: all.
     realizations : sequence of int, optional
@@ -287,10 +294,10 @@ def open_or_create_work_store(
 
     from curvao.store.zarr_io import provenance
 
-    n_seeing = sweep_axes(cfg)[0].size
+    n_seeing = len(settings.sweep.seeing_arcsec)
     seeing_part = list(range(n_seeing)) if seeing_indices is None else list(seeing_indices)
-    reals = list(range(rz.count(cfg))) if realizations is None else list(realizations)
-    want = _work_hash(cfg, reals)
+    reals = list(range(rz.count(settings))) if realizations is None else list(realizations)
+    want = _work_hash(settings, reals)
     path = Path(path)
     if path.exists():
         try:
@@ -307,9 +314,9 @@ def open_or_create_work_store(
             log.info("%s belongs to another configuration or part: starting afresh", path)
         except Exception as err:  # unreadable leftovers: start afresh
             log.info("%s unreadable (%s): starting afresh", path, err)
-    ds = empty_sweep_dataset(cfg, reals).isel(seeing=seeing_part)
-    ds.attrs.update(provenance(cfg, "sweep"))
-    ds.attrs["stage_hash"] = part_hash(cfg, reals[0]) if len(reals) == 1 else want
+    ds = empty_sweep_dataset(settings, reals).isel(seeing=seeing_part)
+    ds.attrs.update(provenance(settings, "sweep"))
+    ds.attrs["stage_hash"] = part_hash(settings, reals[0]) if len(reals) == 1 else want
     ds.attrs.update(work_hash=want, seeing_indices=seeing_part, realization_indices=reals)
     n_gain = ds.sizes["gain"]
     encoding = {name: {"chunks": (1, 1, 1, n_gain)} for name in RESULT_VARIABLES}
@@ -342,7 +349,7 @@ def write_task(path: Path, a: int, i: int, j: int, result: dict[str, np.ndarray]
 def finalize(
     work_path: str | Path,
     out_path: str | Path,
-    cfg: dict,
+    settings: Settings,
     reference: np.ndarray | None = None,
     part: bool = False,
 ) -> xr.Dataset:
@@ -357,7 +364,7 @@ def finalize(
     ds = xr.open_zarr(str(work_path), consolidated=False).load()
     reals = [int(r) for r in ds["realization"].values]
     todo, waiting = needed_tasks(
-        ds["done"].values, ds["strehl"].values, reals, reference, rz.sweep_window(cfg)
+        ds["done"].values, ds["strehl"].values, reals, reference, rz.sweep_window(settings)
     )
     if todo or waiting.any():
         raise RuntimeError(
@@ -368,16 +375,16 @@ def finalize(
     attrs = {k: ds.attrs[k] for k in ("stage_hash", "seeing_indices", "realization_indices")}
     whole = not part
     if whole and not (
-        attrs["seeing_indices"] == list(range(sweep_axes(cfg)[0].size))
-        and attrs["realization_indices"] == list(range(rz.count(cfg)))
+        attrs["seeing_indices"] == list(range(len(settings.sweep.seeing_arcsec)))
+        and attrs["realization_indices"] == list(range(rz.count(settings)))
     ):
         raise ValueError(f"{work_path}: a part of the sweep; finalize it with part=True")
     for key in ("work_hash", "seeing_indices", "realization_indices"):
         ds.attrs.pop(key, None)
-    ds.attrs.update(provenance(cfg, "sweep"))
+    ds.attrs.update(provenance(settings, "sweep"))
     if whole:
-        ds.attrs["stage_hash"] = store_hash(cfg)
-        ds.attrs["realizations"] = rz.count(cfg)
+        ds.attrs["stage_hash"] = store_hash(settings)
+        ds.attrs["realizations"] = rz.count(settings)
     else:
         ds.attrs.update(attrs)
     write_store(ds, out_path)
@@ -388,14 +395,14 @@ def finalize(
 # parts
 
 
-def part_labels(cfg: dict) -> list[str]:
+def part_labels(settings: Settings) -> list[str]:
     """File-name labels of the per-seeing parts: zero-padded seeing indices ("00", "01" ...)."""
-    n_seeing = sweep_axes(cfg)[0].size
+    n_seeing = len(settings.sweep.seeing_arcsec)
     width = max(2, len(str(n_seeing - 1)))
     return [f"{i:0{width}d}" for i in range(n_seeing)]
 
 
-def read_part(path: str | Path, cfg: dict) -> xr.Dataset:
+def read_part(path: str | Path, settings: Settings) -> xr.Dataset:
     """Open a finished part store of this configuration's sweep, as dims :data:`DIMS`.
 
     A part of realisation 0 without a ``realization`` dimension (written before
@@ -412,17 +419,18 @@ def read_part(path: str | Path, cfg: dict) -> xr.Dataset:
             raise ValueError(f"{path}: realization_indices without a realization dimension")
         ds = ds.expand_dims(realization=[0]).transpose(*DIMS[:3], ...)
         ds["done"] = ds["done"].transpose(*DIMS[:3])
-        ds = ds.assign_coords(realization=_coords(cfg, [0])["realization"])
+        ds = ds.assign_coords(realization=_coords(settings, [0])["realization"])
         ds.attrs["realization_indices"] = [0]
     reals = [int(r) for r in ds.attrs.get("realization_indices", [])]
     if len(reals) != 1:
         raise ValueError(f"{path}: a part must hold one realisation, found {reals}")
-    if ds.attrs.get("stage") != "sweep" or ds.attrs.get("stage_hash") != part_hash(cfg, reals[0]):
+    want = part_hash(settings, reals[0])
+    if ds.attrs.get("stage") != "sweep" or ds.attrs.get("stage_hash") != want:
         raise ValueError(
             f"{path}: not a part of this configuration's sweep (realisation {reals[0]}: "
-            f"stage_hash {ds.attrs.get('stage_hash')}, expected {part_hash(cfg, reals[0])})"
+            f"stage_hash {ds.attrs.get('stage_hash')}, expected {want})"
         )
-    seeing, defocus, gains = sweep_axes(cfg)
+    seeing, defocus, gains = settings.sweep.axes()
     if not (
         np.array_equal(ds["seeing"].values, seeing[ds.attrs["seeing_indices"]])
         and np.array_equal(ds["defocus"].values, defocus)
@@ -432,7 +440,9 @@ def read_part(path: str | Path, cfg: dict) -> xr.Dataset:
     return ds
 
 
-def merge_parts(part_paths: Sequence[str | Path], out_path: str | Path, cfg: dict) -> xr.Dataset:
+def merge_parts(
+    part_paths: Sequence[str | Path], out_path: str | Path, settings: Settings
+) -> xr.Dataset:
     """Combine finished part stores into the sweep store a single run writes.
 
     Each part must come from this configuration's sweep (:func:`read_part`); together the
@@ -447,20 +457,20 @@ def merge_parts(part_paths: Sequence[str | Path], out_path: str | Path, cfg: dic
         Part stores (any order).
     out_path : path
         The sweep store to write (atomically).
-    cfg : dict
-        Validated configuration.
+    settings : Settings
+        The configuration.
 
     Returns
     -------
     xarray.Dataset
         The merged store, opened lazily.
     """
-    n_seeing = sweep_axes(cfg)[0].size
-    n_real = rz.count(cfg)
+    n_seeing = len(settings.sweep.seeing_arcsec)
+    n_real = rz.count(settings)
     owner: dict[tuple[int, int], str] = {}
     parts = []
     for path in part_paths:
-        ds = read_part(path, cfg)
+        ds = read_part(path, settings)
         r = ds.attrs["realization_indices"][0]
         if r >= n_real:
             raise ValueError(f"{path}: realisation {r}, but realizations.count is {n_real}")
@@ -478,7 +488,7 @@ def merge_parts(part_paths: Sequence[str | Path], out_path: str | Path, cfg: dic
     out_path.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(prefix=f".{out_path.name}.merge-", dir=out_path.parent) as d:
         work = Path(d) / "sweep.zarr"
-        open_or_create_work_store(work, cfg)
+        open_or_create_work_store(work, settings)
         for r, ds in parts:
             values = {name: ds[name].values[0] for name in RESULT_VARIABLES}
             done = ds["done"].values[0]
@@ -486,4 +496,4 @@ def merge_parts(part_paths: Sequence[str | Path], out_path: str | Path, cfg: dic
                 for j in np.flatnonzero(done[k]):
                     write_task(work, r, int(i), int(j), {n: v[k, j] for n, v in values.items()})
             ds.close()
-        return finalize(work, out_path, cfg)
+        return finalize(work, out_path, settings)

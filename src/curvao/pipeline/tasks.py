@@ -15,8 +15,8 @@ The sweep and the Sec. 4 stages share both:
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Hashable, Iterable, Mapping, Sequence
-from typing import Any, TypeVar
+from collections.abc import Callable, Hashable, Iterable, Sequence
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import numpy as np
 import xarray as xr
@@ -25,6 +25,9 @@ from curvao.control.bank import select_defocus
 from curvao.pipeline.cluster import make_client
 from curvao.system import System
 from curvao.wfs.curvature import CurvatureSensor
+
+if TYPE_CHECKING:
+    from curvao.config.settings import Settings
 
 __all__ = ["TaskRunner", "WorkerInputs", "clear_worker_cache", "worker_cached"]
 
@@ -83,12 +86,13 @@ class WorkerInputs:
         cls,
         system_path: str,
         bank_path: str,
-        cfg: Mapping,
+        settings: Settings,
         for_realization: Callable[[System, int], System],
         adapt: Callable[[System], System] | None = None,
     ) -> WorkerInputs:
-        """Read the stores (checked, :func:`curvao.store.schema.load_system`), then
-        ``adapt`` the system (e.g. to the Sec. 4 settings).
+        """Read the stores (checked, :func:`curvao.store.schema.load_system`) with
+        ``settings`` (:class:`curvao.config.settings.Settings`), then ``adapt`` the system
+        (e.g. to the Sec. 4 settings).
 
         The stores are read in this thread (dask's synchronous scheduler): inside a dask
         worker ``.load()`` would otherwise send the chunk reads to the cluster as
@@ -101,7 +105,7 @@ class WorkerInputs:
         from curvao.store.zarr_io import open_store
 
         with dask.config.set(scheduler="synchronous"):
-            system = load_system(system_path, dict(cfg))
+            system = load_system(system_path, settings)
             bank = open_store(bank_path)
             try:
                 loaded = bank.load()

@@ -42,9 +42,7 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
-from curvao.config.hashing import config_hash
-from curvao.config.loading import load_config
-from curvao.config.validate import validate_config
+from curvao.config.settings import Settings, load_settings
 from curvao.pipeline import realizations as rz
 from curvao.store.origin import source_identity
 
@@ -65,15 +63,15 @@ LEDGER = "ledger.json"
 REPO_CONFIG = Path(__file__).resolve().parents[3] / "config" / "config.yaml"
 
 
-def part_targets(cfg: dict) -> list[str]:
+def part_targets(settings: Settings) -> list[str]:
     """The sweep's part stores (relative to the working directory), in the order they run:
     realisation 0 first (the others plan their windows on it), each by seeing."""
     from curvao.pipeline.sweep_store import part_labels
 
     return [
         f"results/sweep/realization_{r}/seeing_{label}.zarr"
-        for r in range(rz.count(cfg))
-        for label in part_labels(cfg)
+        for r in range(rz.count(settings))
+        for label in part_labels(settings)
     ]
 
 
@@ -202,7 +200,9 @@ def check_one_physics(dest: Path, expected: str | None = None, allow_modified: b
     return next(iter(trees), expected or "unknown")
 
 
-def write_manifest(dest: Path, cfg: dict, workdir: Path, allow_modified: bool = False) -> dict:
+def write_manifest(
+    dest: Path, settings: Settings, workdir: Path, allow_modified: bool = False
+) -> dict:
     """``dest/manifest.json``: what was run, by which code, on which machines, how long.
 
     Keys: ``git_commits`` and ``package_tree`` (one, :func:`check_one_physics`),
@@ -228,7 +228,7 @@ def write_manifest(dest: Path, cfg: dict, workdir: Path, allow_modified: bool = 
     manifest = {
         "package_tree": tree,
         "git_commits": sorted({str(e.get("git_commit")) for e in ledger.values()}),
-        "config_hash": config_hash(cfg),
+        "config_hash": settings.config_hash,
         "cpu_models": sorted({str(e.get("cpu_model")) for e in ledger.values()}),
         "stores": sorted(p.name for p in dest.glob("*.zarr")),
         "rule_wall_s": walls,
@@ -275,12 +275,12 @@ def _git_commit(dest: Path, message: str, tries: int = 5, wait_s: float = 10.0) 
     return False
 
 
-def final_targets(cfg: dict) -> list[str]:
+def final_targets(settings: Settings) -> list[str]:
     """The final stores (relative to the working directory), in the order they are made."""
     return [
         f"results/{name}.zarr"
         for name in FINAL_STORES
-        if name != "magnitude_scan" or cfg.get("magnitude_scan")
+        if name != "magnitude_scan" or settings.magnitude_scan is not None
     ]
 
 
@@ -311,8 +311,8 @@ def run(
     """
     dest, workdir = Path(dest).absolute(), Path(workdir).absolute()
     configfile = dest / "config.yaml"
-    cfg = validate_config(load_config(REPO_CONFIG, configfile))
-    if cfg["sweep"].get("split") != "seeing":
+    settings = load_settings(REPO_CONFIG, configfile)
+    if settings.sweep.split != "seeing":
         raise ValueError(f"{configfile}: a kept run needs sweep.split: seeing")
     identity = source_identity()
     check_one_physics(dest, identity["package_tree"], allow_modified)
@@ -321,7 +321,7 @@ def run(
     _snakemake(workdir, configfile, ["results/bank.zarr"], cores)
     restored = restore(dest, workdir)
     print(f"curvao publish: restored {len(restored)} archived stores", flush=True)
-    for target in part_targets(cfg):
+    for target in part_targets(settings):
         if (workdir / target).exists():
             continue
         _snakemake(workdir, configfile, [target], cores)
@@ -329,7 +329,7 @@ def run(
             _git_commit(dest, f"published run: {Path(target).relative_to('results')}")
     if until == "sweep":
         return
-    for target in final_targets(cfg):
+    for target in final_targets(settings):
         # one stage at a time, each kept (and committed) as soon as it is made; a store
         # restored from the archive is left to the final "all" (which remakes it if stale)
         if (workdir / target).exists():
@@ -338,13 +338,13 @@ def run(
         if archive(workdir, dest, [target], kind="final") and commit:
             _git_commit(dest, f"published run: {Path(target).relative_to('results')}")
     _snakemake(workdir, configfile, ["all"], cores)
-    archive(workdir, dest, final_targets(cfg), kind="final")
+    archive(workdir, dest, final_targets(settings), kind="final")
     figures = workdir / "results" / "figures"
     if figures.exists():
         (dest / "figures").mkdir(exist_ok=True)
         for png in figures.glob("*.png"):
             shutil.copy2(png, dest / "figures" / png.name)
-    write_manifest(dest, cfg, workdir, allow_modified)
+    write_manifest(dest, settings, workdir, allow_modified)
     if commit:
         _git_commit(dest, "published run: final stores, figures and manifest")
 

@@ -26,9 +26,7 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
-from curvao.config.axes import sweep_axes
-from curvao.config.loading import load_config
-from curvao.config.validate import validate_config
+from curvao.config.settings import Settings, load_settings
 from curvao.store.origin import source_identity
 
 __all__ = [
@@ -119,10 +117,10 @@ class ReplayedSeries:
         )
 
 
-def _cheapest_tasks(cfg: dict, sweep: xr.Dataset) -> list[tuple[int, int, int]]:
+def _cheapest_tasks(settings: Settings, sweep: xr.Dataset) -> list[tuple[int, int, int]]:
     from curvao.system import fresnel_grids
 
-    grids = fresnel_grids(cfg)
+    grids = fresnel_grids(settings)
     defocus = sweep["defocus"].values
     size = np.array([grids[float(d)] for d in defocus])
     cheapest = np.flatnonzero(size == size.min())
@@ -203,13 +201,13 @@ def replay_k3(
     return [ReplayedSeries(**lp) for lp in doc["loops"]], bool(doc["exact"])
 
 
-def _run_setup(run_dir: Path) -> tuple[dict, Path]:
-    """The run's validated configuration, and its FFTW plans (used here unless
+def _run_setup(run_dir: Path) -> tuple[Settings, Path]:
+    """The run's settings, and its FFTW plans (used here unless
     ``CURVAO_FFTW_WISDOM`` is set)."""
     wisdom = run_dir / "fftw-wisdom.json"
     if wisdom.exists() and "CURVAO_FFTW_WISDOM" not in os.environ:
         os.environ["CURVAO_FFTW_WISDOM"] = str(wisdom)
-    return validate_config(load_config(REPO_CONFIG, run_dir / "config.yaml")), wisdom
+    return load_settings(REPO_CONFIG, run_dir / "config.yaml"), wisdom
 
 
 def replay_in_process(
@@ -250,25 +248,26 @@ def replay_in_process(
     from curvao.system import System, for_realization, make_system_dataset
 
     run_dir = Path(run_dir)
-    cfg, wisdom = _run_setup(run_dir)
+    settings, wisdom = _run_setup(run_dir)
     sweep = open_store(run_dir / "sweep.zarr" if sweep is None else sweep).load()
     if gains_per_task < 4:
         raise ValueError(f"gains_per_task must be >= 4 (lockstep GEMM rows): {gains_per_task}")
     rng = np.random.default_rng(seed)
-    candidates = _cheapest_tasks(cfg, sweep)
+    candidates = _cheapest_tasks(settings, sweep)
     if not candidates:
         raise ValueError(f"{run_dir}/sweep.zarr: no finished task to replay")
     chosen = rng.choice(len(candidates), size=min(tasks, len(candidates)), replace=False)
     picks = [candidates[k] for k in chosen]
-    ds = make_system_dataset(cfg)
-    base = System.from_dataset(ds, cfg)
-    seeing, defocus, gains = sweep_axes(cfg)
-    abort = cfg["sweep"].get("abort_ratio")
+    ds = make_system_dataset(settings)
+    base = System.from_dataset(ds, settings)
+    seeing, defocus, gains = settings.sweep.axes()
+    abort = settings.sweep.abort_ratio
     out: list[Replayed] = []
     for a, i, j in picks:
         r = int(sweep["realization"].values[a])
         system = for_realization(base, r)
-        cmat = np.asarray(make_bank_entry(ds, cfg, float(defocus[j]))["command_matrix"].values)
+        entry = make_bank_entry(ds, settings, float(defocus[j]))
+        cmat = np.asarray(entry["command_matrix"].values)
         n = min(max(gains_per_task, 4), gains.size)
         ks = np.sort(rng.choice(gains.size, size=n, replace=False))
         results = run_loops(
@@ -277,11 +276,11 @@ def replay_in_process(
             float(seeing[i]),
             float(defocus[j]),
             gains[ks],
-            abort_ratio=None if abort is None else float(abort),
+            abort_ratio=abort,
             realization=r,
         )
         for k, res in zip(ks, results, strict=True):
-            row = loop_summary(res, float(cfg["sweep"]["divergence_ratio"]))
+            row = loop_summary(res, settings.sweep.divergence_ratio)
             published = {n_: float(sweep[n_].values[a, i, j, k]) for n_ in COMPARED}
             out.append(
                 Replayed(
@@ -335,7 +334,7 @@ def replay_k3_in_process(
     from curvao.system import System, make_system_dataset
 
     run_dir = Path(run_dir)
-    cfg, wisdom = _run_setup(run_dir)
+    settings, wisdom = _run_setup(run_dir)
     store = open_store(run_dir / "k3.zarr" if k3 is None else k3).load()
     l0 = np.asarray(store["l0"].values, dtype=float)
     g0 = np.asarray(store["g0"].values, dtype=float)
@@ -348,9 +347,9 @@ def replay_k3_in_process(
     a, i = candidates[int(np.random.default_rng(seed).integers(len(candidates)))]
     r = int(store["realization"].values[a])
     seeing = float(store["seeing"].values[i])
-    ds = make_system_dataset(cfg)
-    system = adaptive_system(System.from_dataset(ds, cfg), cfg, realization=r)
-    cmat = np.asarray(make_bank_entry(ds, cfg, float(l0[i]))["command_matrix"].values)
+    ds = make_system_dataset(settings)
+    system = adaptive_system(System.from_dataset(ds, settings), realization=r)
+    cmat = np.asarray(make_bank_entry(ds, settings, float(l0[i]))["command_matrix"].values)
     res = run_k3_loop(system, cmat, seeing, float(l0[i]), float(g0[i]), realization=r)
     replayed = {"mirror_variance": res.mirror_variance, "strehl": res.strehl_series}
     loop = ReplayedSeries(

@@ -157,8 +157,10 @@ def _adaptive_numbers(ds: xr.Dataset) -> dict[str, str]:
     for mag in (5.0, 9.0, 11.0):
         k = _scenario(ds, 6, mag)
         key = f"fig6_{mag:g}"
-        out[key] = "-" if k is None else mean_spread(
-            ds["strehl_gained"].transpose("realization", "scenario").values[:, k]
+        out[key] = (
+            "-"
+            if k is None
+            else mean_spread(ds["strehl_gained"].transpose("realization", "scenario").values[:, k])
         )
     return out
 

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import xarray as xr
 
+from curvao.config.settings import Settings
 from curvao.system import System
 
 #: Variables (and their dims) :func:`load_system` needs in a system store.
@@ -67,21 +68,21 @@ def require(
                 )
 
 
-def load_system(path: str | os.PathLike, cfg: dict) -> System:
+def load_system(path: str | os.PathLike, settings: Settings) -> System:
     """Open a system store, check it (:data:`SYSTEM_VARIABLES`) and build the :class:`System`.
 
     Parameters
     ----------
     path : str or path-like
         ``results/system.zarr``.
-    cfg : dict
-        Validated configuration.
+    settings : Settings
+        The configuration.
     """
     from curvao.store.zarr_io import open_store
 
     ds = open_store(Path(path))
     try:
         require(ds, path, SYSTEM_VARIABLES)
-        return System.from_dataset(ds.load(), cfg)
+        return System.from_dataset(ds.load(), settings)
     finally:
         ds.close()

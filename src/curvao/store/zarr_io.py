@@ -27,7 +27,7 @@ import shutil
 import uuid
 import warnings
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import xarray as xr
@@ -36,12 +36,14 @@ import zarr.codecs
 import zarr.errors
 
 import curvao
-from curvao.config.hashing import config_hash, stage_hash
 from curvao.store.integrity import (
     CHECKSUMS_ATTR,
     check_store,
     record_checksums,
 )
+
+if TYPE_CHECKING:
+    from curvao.config.settings import Settings
 
 __all__ = ["PROVENANCE_KEYS", "open_store", "provenance", "write_store"]
 
@@ -54,13 +56,14 @@ CONSOLIDATED = True
 _ZARR_FORMAT = 3
 
 
-def provenance(cfg: dict, stage: str = "all") -> dict:
+def provenance(settings: Settings, stage: str = "all") -> dict:
     """Provenance attributes for a store produced from a configuration.
 
     Parameters
     ----------
-    cfg : dict
-        The (merged) configuration the product was computed from.
+    settings : Settings
+        The configuration the product was computed from
+        (:class:`curvao.config.settings.Settings`).
     stage : str
         Pipeline stage (a key of :data:`curvao.config.hashing.STAGE_SECTIONS`, or ``"all"``).
 
@@ -68,7 +71,7 @@ def provenance(cfg: dict, stage: str = "all") -> dict:
     -------
     dict
         ``curvao_version`` (str), ``config_hash`` (str, :func:`curvao.config.hashing.config_hash`),
-        ``seed`` (int, the master random seed of ``cfg``) and ``created_utc`` (str, ISO 8601
+        ``seed`` (int, the master random seed) and ``created_utc`` (str, ISO 8601
         UTC time of the call), ``stage`` and ``stage_hash`` (hash of the configuration
         sections the stage depends on, :func:`curvao.config.hashing.stage_hash`); and
         ``fft_backend`` (str, :func:`curvao.compute.fft.describe`: results agree across back ends
@@ -81,11 +84,11 @@ def provenance(cfg: dict, stage: str = "all") -> dict:
     return {
         **source_identity(),
         "curvao_version": curvao.__version__,
-        "config_hash": config_hash(cfg),
-        "seed": int(cfg["seed"]),
+        "config_hash": settings.config_hash,
+        "seed": settings.seed,
         "created_utc": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
         "stage": stage,
-        "stage_hash": stage_hash(cfg, stage),
+        "stage_hash": settings.stage_hash(stage),
         "fft_backend": describe(),
     }
 

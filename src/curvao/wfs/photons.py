@@ -123,29 +123,30 @@ class PhotonNoise:
 def photon_noise(
     system: System, magnitude: float | None = None, zero_point_per: str | None = None
 ) -> PhotonNoise | None:
-    """Photon budget of ``system`` from its configuration (``None`` if photon noise is off).
+    """Photon budget of ``system`` from its settings (``None`` if photon noise is off).
 
     Parameters
     ----------
     system : curvao.system.System
-        The system (its ``source`` settings, pupil area, sub-apertures, field stop, rate).
+        The system (its ``source`` settings, pupil area, sub-apertures, field stop, and
+        its frame rate ``system.rate_hz``).
     magnitude : float, optional
         Star magnitude; default ``source.magnitude``.
     zero_point_per : {"m2", "aperture"}, optional
         Reading of the zero point; default ``source.zero_point_per``.
     """
-    src = system.cfg["source"]
-    if not src["photon_noise"]:
+    src = system.settings.source
+    if not src.photon_noise:
         return None
     star, sky = photon_budget(
-        float(src["magnitude"] if magnitude is None else magnitude),
-        float(src["sky_magnitude"]),
-        float(src["zero_point"]),
-        str(src["zero_point_per"] if zero_point_per is None else zero_point_per),
-        float(src["throughput"]),
+        float(src.magnitude if magnitude is None else magnitude),
+        src.sky_magnitude,
+        src.zero_point,
+        str(src.zero_point_per if zero_point_per is None else zero_point_per),
+        src.throughput,
         system.pupil_area,
         system.n_act,
-        float(system.cfg["wfs"]["field_stop_arcsec"]),
-        float(system.cfg["loop"]["rate_hz"]),
+        system.settings.wfs.field_stop_arcsec,
+        system.rate_hz,
     )
     return PhotonNoise(star, sky)

@@ -88,3 +88,11 @@ def check_input_stores(paths: list[str], log: logging.Logger) -> None:
             except StoreIntegrityError as err:
                 log.error("input store %s", err)
                 raise SystemExit(f"input store {err}") from None
+
+
+def rule_settings(smk):
+    """The typed settings (:class:`curvao.config.settings.Settings`) of the rule's
+    configuration. The Snakefile validated it before any job started."""
+    from curvao.config.settings import parse_settings
+
+    return parse_settings(smk.config, validate=False)
