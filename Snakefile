@@ -3,6 +3,8 @@
 #   snakemake -j2                                   full reproduction, config/config.yaml
 #   snakemake -j2 --configfile config/quick.yaml    same physics on a reduced grid
 #   snakemake -j2 results/bank.zarr                 system and command-matrix bank only
+#   snakemake -j2 calibration --configfile config/systems/macao.yaml
+#                                                   k2, k3 and l0(seeing) of another instrument
 #
 # Extra --configfile files are merged onto config/config.yaml; the merged configuration is
 # validated before any job runs. Outputs go under the working directory (results/, logs/).
@@ -17,7 +19,6 @@ from curvao.config import (
     ConfigError,
     defocus_label,
     parse_settings,
-    stage_hash,
     validate_config,
 )
 from curvao.workflow.snakehooks import on_start, store_warnings
@@ -39,7 +40,7 @@ SETTINGS = parse_settings(config, validate=False)
 
 # Each rule takes the hash of the configuration sections its stage depends on as a
 # parameter, so Snakemake reruns exactly the stages whose inputs changed.
-HASH = {stage: stage_hash(config, stage) for stage in ("system", "calibration", "bank", "sweep", "longexposure", "fits", "k3", "adaptive", "magnitude_scan")}
+HASH = dict(SETTINGS.stage_hashes)
 DEFOCUS_LABELS = [defocus_label(value) for value in SETTINGS.bank.defocus_m]
 FRESNEL_GRIDS = sorted(set(fresnel_grids(SETTINGS).values()))
 
@@ -67,6 +68,7 @@ include: "workflow/rules/longexposure.smk"
 include: "workflow/rules/fits.smk"
 include: "workflow/rules/figures.smk"
 include: "workflow/rules/adaptive.smk"
+include: "workflow/rules/calibration.smk"
 
 
 rule all:
@@ -79,6 +81,9 @@ rule all:
         "results/figures/fig2.pdf",
         "results/k3.zarr",
         "results/adaptive.zarr",
+        "results/calibration.zarr",
+        "results/calibration/l0_table.csv",
+        "results/calibration/summary.md",
         ADAPTIVE_FIGURES,
         MAGNITUDE_SCAN_TARGETS,
     default_target: True

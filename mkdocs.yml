@@ -32,6 +32,7 @@ nav:
   - Data products: data-products.md
   - Reproduction: reproduction.md
   - Magnitude scan: magnitude_scan.md
+  - Calibrating an instrument: calibration.md
   - Store integrity: integrity.md
   - Published runs: publishing.md
   - Running on a cluster: cluster.md

@@ -162,6 +162,22 @@ def test_section_4_stores_and_figures(run_dir, cfg):
             assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", png
 
 
+def test_calibration_store_table_and_summary(run_dir, cfg):
+    """The instrument-calibration target's products, made by the default run too."""
+    ds = xr.open_zarr(run_dir / "results" / "calibration.zarr", consolidated=True)
+    fits = xr.open_zarr(run_dir / "results" / "fits.zarr", consolidated=True)
+    k3 = xr.open_zarr(run_dir / "results" / "k3.zarr", consolidated=True)
+    assert float(ds["k2"]) == float(fits["k2"]) and float(ds["k3"]) == float(k3["k3"])
+    np.testing.assert_array_equal(ds["seeing"].values, fits["seeing"].values)
+    assert ds.attrs["n_subapertures"] == sum(cfg["wfs"]["rings"])
+    _check_conventions(ds, cfg)
+    table = (run_dir / "results" / "calibration" / "l0_table.csv").read_text().splitlines()
+    rows = [line for line in table if not line.startswith("#")]
+    assert rows[0].split(",")[0] == "seeing_arcsec" and len(rows) == 1 + ds.sizes["seeing"]
+    summary = (run_dir / "results" / "calibration" / "summary.md").read_text()
+    assert summary.startswith("# Instrument calibration") and "k3 (Eq. 5)" in summary
+
+
 def test_magnitude_scan_store_and_figure(run_dir, cfg):
     ds = xr.open_zarr(run_dir / "results" / "magnitude_scan.zarr", consolidated=True)
     scan = cfg["magnitude_scan"]

@@ -19,7 +19,7 @@ from curvao.atmosphere import phase_screens, screen_files
 from curvao.compute.backend import array_module
 from curvao.config.settings import Settings
 from curvao.optics import bimorph
-from curvao.optics.pupil import make_annular_pupil, make_subaperture_map
+from curvao.optics.pupil import make_annular_pupil, make_subaperture_map, smallest_subaperture
 from curvao.pipeline.realizations import stream_key
 from curvao.wfs.curvature import CurvatureSensor, make_curvature_sensor
 from curvao.wfs.fresnel import sensor_grid_size
@@ -47,6 +47,7 @@ def fresnel_grids(settings: Settings) -> dict[float, int]:
     """
     g = _geometry(settings)
     w = settings.wfs
+    smallest = smallest_subaperture(g["rings"], g["r_inner"], g["r_outer"])
     return {
         float(d): sensor_grid_size(
             g["dx"],
@@ -57,6 +58,7 @@ def fresnel_grids(settings: Settings) -> dict[float, int]:
             w.outer_collection_radius,
             grid=w.grid,
             minimum=g["n_if"],
+            subaperture_m=smallest,
         )
         for d in settings.bank.defocus_values()
     }

@@ -69,6 +69,15 @@ STAGE_SECTIONS: dict[str, tuple[str, ...]] = {
     "k3": (*_SWEEP, "imaging", "adaptive", *_SWEEP_REALIZATIONS, "realizations.k3"),
     "adaptive": (*_SWEEP, "imaging", "adaptive", *_SWEEP_REALIZATIONS, "realizations.adaptive"),
     "magnitude_scan": (*_SEC4, "realizations.adaptive", "magnitude_scan"),
+    # the instrument's calibration summary (results/calibration.zarr): the sweep, fits and k3
+    "instrument_calibration": (
+        *_SWEEP,
+        "imaging",
+        "adaptive",
+        *_SWEEP_REALIZATIONS,
+        "realizations.longexposure",
+        "realizations.k3",
+    ),
 }
 
 

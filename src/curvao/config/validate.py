@@ -42,6 +42,7 @@ from curvao.config.messages import (
     _subschema,
 )
 from curvao.config.section4_checks import _check_sec3_screen, check_adaptive_config
+from curvao.optics.pupil import make_annular_pupil, make_subaperture_map
 
 __all__ = [
     "load_schema",
@@ -49,6 +50,13 @@ __all__ = [
 ]
 
 _SCHEMA_RESOURCE = ("schema", "config.schema.json")
+
+MAX_SUBAPERTURE_AREA_ERROR = 0.05
+"""Largest relative difference allowed between the pixel area of a sub-aperture inside
+the pupil and its equal share of the pupil's area. The curvature sensor's rings are
+equal-area by construction; too coarse a pupil sampling breaks that, and the smallest
+sub-apertures (thin rings, the sectors next to the obstruction) go first. The paper's
+system (220 px, 80 sub-apertures) is within 2.7 %."""
 
 
 # ---------------------------------------------------------------------------------------
@@ -111,6 +119,7 @@ def _cross_checks(cfg: Mapping) -> None:
                 "'auto' or an integer >= wfs.outer_collection_radius * telescope.pupil_pixels"
                 f" = {needed:g}, so that the outer ring fits on the Fresnel grid",
             )
+    _check_subaperture_sampling(tel, wfs["rings"])
     rows, cols = atm["screen_pixels"]
     for index, size in ((0, rows), (1, cols)):
         if size < dm["influence_pixels"]:
@@ -188,6 +197,45 @@ def _cross_checks(cfg: Mapping) -> None:
                 "defocus of the bank must be a whole number of millimetres, which the "
                 "0.001 m file labels record exactly)"
             )
+
+
+def subaperture_area_error(
+    diameter_m: float, obstruction_m: float, pupil_pixels: int, rings
+) -> float:
+    """Largest relative difference between a sub-aperture's pixel area inside the
+    pupil and its equal share, ``pi (R^2 - r^2) / N``, on a pupil of ``pupil_pixels``
+    across (the sampling of :func:`curvao.system.make_system_dataset`)."""
+    dx = diameter_m / pupil_pixels
+    n = int(pupil_pixels) + 4
+    r_in, r_out = obstruction_m / 2, diameter_m / 2
+    pupil = make_annular_pupil(n, dx, diameter_m, obstruction_m)
+    labels = make_subaperture_map(n, dx, [int(k) for k in rings], r_in, r_out, 0.0, r_out)
+    n_sub = int(sum(int(k) for k in rings))
+    area = np.bincount(labels[pupil], minlength=n_sub)[:n_sub] * dx**2
+    share = np.pi * (r_out**2 - r_in**2) / n_sub
+    return float(np.max(np.abs(area / share - 1)))
+
+
+def _check_subaperture_sampling(tel: Mapping, rings) -> None:
+    """Refuse a pupil sampling too coarse for the sub-apertures' equal areas
+    (:data:`MAX_SUBAPERTURE_AREA_ERROR`), naming a sampling that would do."""
+    args = (float(tel["diameter_m"]), float(tel["obstruction_m"]))
+    error = subaperture_area_error(*args, int(tel["pupil_pixels"]), rings)
+    if error <= MAX_SUBAPERTURE_AREA_ERROR:
+        return
+    hint = ""
+    start = int(tel["pupil_pixels"])
+    for candidate in range(start + 8 - start % 8, 4 * start + 9, 8):
+        if subaperture_area_error(*args, candidate, rings) <= MAX_SUBAPERTURE_AREA_ERROR:
+            hint = f"; e.g. {candidate} pixels do"
+            break
+    raise _not_allowed(
+        "telescope.pupil_pixels",
+        tel["pupil_pixels"],
+        f"a sampling on which every sub-aperture of wfs.rings = {list(rings)} keeps its "
+        f"equal share of the pupil area to within {MAX_SUBAPERTURE_AREA_ERROR:.0%} (one is "
+        f"off by {error:.1%}{hint})",
+    )
 
 
 # ---------------------------------------------------------------------------------------

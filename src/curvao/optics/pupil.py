@@ -62,6 +62,65 @@ def ring_radii(rings: Sequence[int], r_inner: float, r_outer: float) -> np.ndarr
     return np.sqrt(r_inner**2 + (r_outer**2 - r_inner**2) * frac)
 
 
+def near_square_rings(n_subapertures: int, r_inner: float, r_outer: float) -> list[int]:
+    """Sub-apertures per ring for a layout of ``n_subapertures`` equal areas that are as
+    close to square as rings allow.
+
+    A ring of width ``w`` cut into ``n_k`` equal sectors of area ``A`` has sectors of
+    radial size ``w`` and arc length ``A / w``; they are square when ``w = sqrt(A)``.
+    So the rings all have about the width ``sqrt(A)``, with
+    ``A = pi (r_outer^2 - r_inner^2) / n_subapertures``; their number is
+    ``round((r_outer - r_inner) / sqrt(A))`` (at least 1), and each ring holds a share of
+    the sub-apertures proportional to its mid radius (largest remainders rounded up, so
+    the counts add up). For the paper's 80 sub-apertures on 7.9 m with a 1 m obstruction
+    this gives its rings, 8, 16, 24 and 32.
+
+    Parameters
+    ----------
+    n_subapertures : int
+        Number of sub-apertures N (>= 1).
+    r_inner, r_outer : float
+        Radii of the central obstruction and of the pupil [m].
+
+    Returns
+    -------
+    list of int
+        Counts per ring, centre outwards, each >= 1, summing to ``n_subapertures``.
+    """
+    n = int(n_subapertures)
+    if n < 1 or not 0 <= r_inner < r_outer:
+        raise ValueError(
+            f"need n_subapertures >= 1 and 0 <= r_inner < r_outer, got {n}, {r_inner}, {r_outer}"
+        )
+    side = np.sqrt(np.pi * (r_outer**2 - r_inner**2) / n)
+    n_rings = int(min(n, max(1, round((r_outer - r_inner) / side))))
+    width = (r_outer - r_inner) / n_rings
+    mid = r_inner + width * (np.arange(n_rings) + 0.5)
+    share = n * mid / mid.sum()
+    counts = np.maximum(np.floor(share).astype(int), 1)
+    while counts.sum() < n:  # largest remainders first
+        counts[np.argmax(share - counts)] += 1
+    while counts.sum() > n:  # only where a ring was raised to 1: take from the largest
+        counts[np.argmax(counts - share)] -= 1
+    return [int(c) for c in counts]
+
+
+def smallest_subaperture(rings: Sequence[int], r_inner: float, r_outer: float) -> float:
+    """Smallest dimension of the sub-apertures [m]: over the rings, the radial width and,
+    for a ring cut into several sectors, the arc length at its mid radius.
+
+    A ring of one sub-aperture (an annulus) has its width only.
+    """
+    radii = ring_radii(rings, r_inner, r_outer)
+    sizes = []
+    for k, count in enumerate(rings):
+        width = radii[k + 1] - radii[k]
+        sizes.append(width)
+        if count > 1:
+            sizes.append(np.pi * (radii[k] + radii[k + 1]) / count)
+    return float(min(sizes))
+
+
 def ring_offsets(rings: Sequence[int]) -> np.ndarray:
     """Azimuth of the first sector edge of each ring [rad].
 

@@ -46,11 +46,11 @@ from curvao.compute import kernels
 from curvao.compute.backend import to_host
 from curvao.compute.fft import FresnelFFT
 from curvao.compute.lapclock import NO_CLOCK, StageClock
-from curvao.optics.pupil import embed, make_subaperture_map
+from curvao.optics.pupil import embed, make_subaperture_map, smallest_subaperture
 from curvao.wfs.fresnel import (
     ESCAPE_TAPER,
-    escape_taper,
     fresnel_distance,
+    sensor_escape_taper,
     sensor_grid_size,
     transfer_function,
 )
@@ -332,7 +332,9 @@ def make_curvature_sensor(
         array-module code that CuPy also runs.
     taper : float or None
         Width of the roll-off that drops light bound outside the collection disc
-        (:func:`escape_taper`); None keeps all frequencies up to Nyquist.
+        (:func:`escape_taper`); None keeps all frequencies up to Nyquist, as does a
+        roll-off that would blur the images on the scale of the smallest sub-aperture
+        (:func:`curvao.wfs.fresnel.sensor_escape_taper`).
 
     Returns
     -------
@@ -341,7 +343,8 @@ def make_curvature_sensor(
     m = pupil.shape[-1]
     z = fresnel_distance(focal_length_m, defocus_m)
     r_collect = outer_collection_radius * r_outer_m
-    roll_off = escape_taper(r_outer_m, r_collect, taper)
+    smallest = smallest_subaperture(rings, r_inner_m, r_outer_m)
+    roll_off = sensor_escape_taper(wavelength_m, z, r_outer_m, r_collect, taper, smallest)
     n = sensor_grid_size(
         dx_m,
         wavelength_m,
@@ -352,6 +355,7 @@ def make_curvature_sensor(
         grid=grid,
         minimum=max(m, min_grid or 0),
         taper=taper,
+        subaperture_m=smallest,
     )
     labels = make_subaperture_map(
         n, dx_m, rings, r_inner_m, r_outer_m, r_inner_collect=0.0, r_outer_collect=r_collect

@@ -123,6 +123,23 @@ def fresnel_grid_size(
     raise ValueError(f"a Fresnel grid of {need} pixels is needed; the largest allowed is 8192")
 
 
+ESCAPE_RESOLUTION = 1.5
+"""Smallest product of the roll-off's first cut frequency, ``(R + R_c) / (lambda z)``,
+and the smallest sub-aperture dimension (:func:`curvao.optics.pupil.smallest_subaperture`)
+for which the sensor uses the escape roll-off.
+
+Cutting the field's spectrum at ``f0`` smooths the defocused images over about
+``1 / f0``; while that is much smaller than a sub-aperture the signal does not notice,
+but at small defocus on a small system it moves light across sub-aperture edges.
+Measured at 1.4" seeing, change of the signal with the roll-off against an untapered
+grid 1.5 times the one the rule needs without it: the PUEO-like system of
+``config/systems/pueo.yaml`` (its thinnest sub-aperture, the central annulus, is 0.126 m
+wide) at l = 0.03, 0.06, 0.09 and 0.12 m, products 0.54, 1.08, 1.62 and 2.17: 9.4e-3,
+1.4e-3, 1.0e-4 and 5e-5; the paper's system at l = 0.1 m, product 4.5: 0.9-1.5e-4.
+Below the product 1.5 the sensor keeps every frequency up to Nyquist (on the larger grid
+that needs). The paper's systems never come near it."""
+
+
 def transfer_function(
     n: int,
     dx_m: float,
@@ -195,6 +212,25 @@ def escape_taper(
     return d0, (1.0 + width) * d0
 
 
+def sensor_escape_taper(
+    wavelength_m: float,
+    z_m: float,
+    r_outer_m: float,
+    r_collect_m: float,
+    taper: float | None = ESCAPE_TAPER,
+    subaperture_m: float | None = None,
+) -> tuple[float, float] | None:
+    """The sensor's roll-off (:func:`escape_taper`), or None where it would blur the
+    images on the scale of the smallest sub-aperture ``subaperture_m`` [m]
+    (:data:`ESCAPE_RESOLUTION`; None: no such check)."""
+    roll_off = escape_taper(r_outer_m, r_collect_m, taper)
+    if roll_off is None or subaperture_m is None:
+        return roll_off
+    if roll_off[0] / (wavelength_m * z_m) * subaperture_m < ESCAPE_RESOLUTION:
+        return None
+    return roll_off
+
+
 def sensor_grid_size(
     dx_m: float,
     wavelength_m: float,
@@ -205,6 +241,7 @@ def sensor_grid_size(
     grid: int | str = "auto",
     minimum: int = 0,
     taper: float | None = ESCAPE_TAPER,
+    subaperture_m: float | None = None,
 ) -> int:
     """Fresnel grid of the sensor at one defocus, as :func:`make_curvature_sensor` picks it.
 
@@ -222,6 +259,9 @@ def sensor_grid_size(
         Smallest grid (the phase grid) [pixels].
     taper : float or None
         Escape roll-off width (:func:`escape_taper`).
+    subaperture_m : float, optional
+        Smallest sub-aperture dimension [m]; where given, the roll-off is dropped when
+        it would blur the images on that scale (:func:`sensor_escape_taper`).
 
     Returns
     -------
@@ -231,7 +271,7 @@ def sensor_grid_size(
     z = fresnel_distance(focal_length_m, defocus_m)
     r_collect = outer_collection_radius * r_outer_m
     if grid == "auto":
-        roll_off = escape_taper(r_outer_m, r_collect, taper)
+        roll_off = sensor_escape_taper(wavelength_m, z, r_outer_m, r_collect, taper, subaperture_m)
         return fresnel_grid_size(
             dx_m,
             wavelength_m,
