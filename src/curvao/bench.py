@@ -78,7 +78,7 @@ REPO_CONFIG = Path(__file__).resolve().parents[2] / "config" / "config.yaml"
 
 
 def _default_settings() -> Settings:
-    from curvao.config.settings import load_settings
+    from curvao.config.loading import load_settings
 
     if not REPO_CONFIG.exists():
         raise FileNotFoundError(f"{REPO_CONFIG} not found: run from a curvao checkout")
@@ -286,7 +286,7 @@ def _lockstep_seconds(system, cmat, sensor, gains, args) -> tuple[float, float, 
 
 
 def _sweep_settings(iterations: int) -> Settings:
-    from curvao.config.settings import load_settings
+    from curvao.config.loading import load_settings
 
     overrides = {
         "loop": {"iterations": iterations, "discard_iterations": 50},

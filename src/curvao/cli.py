@@ -21,8 +21,9 @@ from pathlib import Path
 import numpy as np
 
 from curvao import __version__
+from curvao.config.loading import load_settings
 from curvao.config.messages import ConfigError
-from curvao.config.settings import Settings, load_settings
+from curvao.config.settings import Settings
 from curvao.control.bank import make_bank_entry, select_defocus
 from curvao.store.integrity import StoreIntegrityError
 from curvao.system import System, make_system_dataset

@@ -10,10 +10,10 @@ from curvao.config.axes import (
     sweep_axes,
 )
 from curvao.config.hashing import STAGE_SECTIONS, config_hash, stage_hash
-from curvao.config.loading import DEFAULT_CONFIG, load_config
+from curvao.config.loading import DEFAULT_CONFIG, load_config, load_settings
 from curvao.config.messages import ConfigError
 from curvao.config.section4_checks import check_adaptive_config, required_screen_columns
-from curvao.config.settings import Settings, load_settings, parse_settings
+from curvao.config.settings import Settings, parse_settings
 from curvao.config.validate import load_schema, validate_config
 
 __all__ = [

@@ -11,11 +11,13 @@ from pathlib import Path
 import yaml
 
 from curvao.config.messages import ConfigError
+from curvao.config.settings import Settings, parse_settings
 from curvao.config.validate import validate_config
 
 __all__ = [
     "DEFAULT_CONFIG",
     "load_config",
+    "load_settings",
 ]
 
 DEFAULT_CONFIG = Path("config") / "config.yaml"
@@ -115,3 +117,8 @@ def load_config(*paths: str | Path, overrides: Mapping | None = None) -> dict:
             raise ConfigError(f"config overrides must be a mapping, got {type(overrides).__name__}")
         _deep_merge(cfg, overrides)
     return validate_config(cfg)
+
+
+def load_settings(*paths: str | Path, overrides: Mapping | None = None) -> Settings:
+    """:func:`load_config`, parsed into :class:`curvao.config.settings.Settings`."""
+    return parse_settings(load_config(*paths, overrides=overrides), validate=False)

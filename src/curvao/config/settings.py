@@ -3,17 +3,13 @@
 The configuration is read and checked as a nested mapping (:mod:`curvao.config.loading`,
 :mod:`curvao.config.validate`); :func:`parse_settings` then turns it into one
 :class:`Settings` of frozen dataclasses, one per section, with every value converted to
-its type and unit (metres, arcsec, Hz, pixels, as the key names say) and every grid
-expanded to its values. Everything below the edges of curvao (the rule scripts, the
-command line, the publishing and replay drivers) takes a :class:`Settings`, never the
-mapping.
+its type and unit (as the key names say) and every grid expanded to its values. All
+below the edges (rule scripts, command line, publishing and replay) takes settings.
 
-A :class:`Settings` also carries the hashes of the configuration it was parsed from
-(:func:`curvao.config.hashing.config_hash` of the whole, and
-:func:`~curvao.config.hashing.stage_hash` of each stage's sections), which the stores
-record as provenance and the pipeline uses as cache keys. A derived settings object
-(``dataclasses.replace``) keeps the hashes of its parent, so it must not be used to make
-a stored product.
+A :class:`Settings` also carries the hashes of the configuration it was parsed from (of
+the whole and of each stage's sections, :mod:`curvao.config.hashing`): the stores'
+provenance and the pipeline's cache keys. A derived object (``dataclasses.replace``)
+keeps its parent's hashes, so it must not make a stored product.
 """
 
 from __future__ import annotations
@@ -48,7 +44,6 @@ __all__ = [
     "SweepSettings",
     "TelescopeSettings",
     "TlsFiles",
-    "load_settings",
     "parse_settings",
 ]
 
@@ -307,8 +302,8 @@ class MagnitudeScanSettings:
 class Settings:
     """The whole validated configuration, typed and frozen.
 
-    Built by :func:`parse_settings` (or :func:`load_settings` from files); one attribute
-    per section of ``config/config.yaml``.
+    Built by :func:`parse_settings` (from files: :func:`curvao.config.loading.load_settings`);
+    one attribute per section of ``config/config.yaml``.
 
     Attributes
     ----------
@@ -503,11 +498,3 @@ def parse_settings(
         config_hash=config_hash(cfg),
         stage_hashes={stage: stage_hash(cfg, stage) for stage in STAGE_SECTIONS},
     )
-
-
-def load_settings(*paths: str | Path, overrides: Mapping | None = None) -> Settings:
-    """Read, merge and validate configuration files (:func:`curvao.config.load_config`)
-    and parse them into :class:`Settings`."""
-    from curvao.config.loading import load_config
-
-    return parse_settings(load_config(*paths, overrides=overrides), validate=False)

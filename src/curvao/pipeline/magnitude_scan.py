@@ -132,19 +132,11 @@ def check_magnitude_scan(settings: Settings) -> None:
 def scan_scenarios(settings: Settings) -> list[Scenario]:
     """The scan's runs, zero point by zero point and magnitude by magnitude.
 
-    Each is the configured scenario ``magnitude_scan.scenario`` with one magnitude and
-    one zero-point reading, named ``<scenario>_scan_<zero point>_m<magnitude>`` (the
-    name seeds the run's photon noise), with no paper figure.
-
-    Parameters
-    ----------
-    settings : Settings
-        The configuration.
-
-    Raises
-    ------
-    ConfigError
-        If ``magnitude_scan`` is null, or fails :func:`check_magnitude_scan`.
+    Each is the configured scenario ``magnitude_scan.scenario`` of ``settings`` with one
+    magnitude and one zero-point reading, named ``<scenario>_scan_<zero point>_m<magnitude>``
+    (the name seeds the run's photon noise), with no paper figure. A null
+    ``magnitude_scan``, or one that fails :func:`check_magnitude_scan`, raises
+    :class:`ConfigError`.
     """
     check_magnitude_scan(settings)
     scan = settings.magnitude_scan

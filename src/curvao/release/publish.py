@@ -42,7 +42,8 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
-from curvao.config.settings import Settings, load_settings
+from curvao.config.loading import load_settings
+from curvao.config.settings import Settings
 from curvao.pipeline import realizations as rz
 from curvao.store.origin import source_identity
 

@@ -26,7 +26,8 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
-from curvao.config.settings import Settings, load_settings
+from curvao.config.loading import load_settings
+from curvao.config.settings import Settings
 from curvao.store.origin import source_identity
 
 __all__ = [
