@@ -283,3 +283,12 @@ def test_roll_off_is_dropped_where_it_would_blur_a_sub_aperture():
         assert (roll_off is not None) == kept
         assert (d0 / (lam * z) * paper >= ESCAPE_RESOLUTION) == kept
     assert sensor_escape_taper(lam, fresnel_distance(474.0, 0.01), 3.95, 6.32) is not None
+
+
+def test_the_paper_systems_grids_keep_the_roll_off():
+    """On the paper's system every defocus keeps its roll-off grid (docs/physics.md)."""
+    settings = parse_settings(load_config(DEFAULT), validate=False)
+    want = {0.1: 640, 0.2: 640, 0.3: 512, 0.4: 480, 0.5: 432, 0.6: 400}
+    grids = fresnel_grids(settings)
+    assert {d: n for d, n in grids.items() if d < 0.7} == want
+    assert {n for d, n in grids.items() if d >= 0.7} == {384}
