@@ -135,8 +135,10 @@ def run_task(
 def sweep_inputs(system_path: str, bank_path: str, settings: Settings) -> WorkerInputs:
     """The Sec. 3 system and bank, read once per worker process and configuration, and the
     systems on the other realisations' screens (:func:`curvao.system.for_realization`),
-    kept for the next tasks (:func:`curvao.pipeline.tasks.worker_cached`)."""
-    key = (system_path, bank_path, settings.config_hash)
+    kept for the next tasks (:func:`curvao.pipeline.tasks.worker_cached`). Keyed, as the
+    Sec. 4 inputs, by the whole settings: a derived settings object keeps its parent's
+    hashes, so the hash alone could hand it its parent's inputs."""
+    key = (system_path, bank_path, settings)
     return worker_cached(
         "sweep", key, lambda: WorkerInputs.read(system_path, bank_path, settings, for_realization)
     )

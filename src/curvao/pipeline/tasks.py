@@ -40,7 +40,7 @@ def worker_cached(kind: str, key: Hashable, build: Callable[[], T]) -> T:
     """The value ``build()`` made for ``key``, kept in this process between tasks.
 
     One value is kept per ``kind`` (e.g. ``"sweep"``, ``"section4"``); a new ``key`` (other
-    stores or another configuration hash) replaces it.
+    stores or other settings) replaces it.
     """
     held = _KEPT.get(kind)
     if held is None or held[0] != key:
