@@ -99,7 +99,7 @@ def test_quick_keeps_the_physics(default_cfg):
     for section in ("telescope", "wfs", "dm", "source", "atmosphere", "calibration"):
         assert quick[section] == default_cfg[section], section
     np.testing.assert_array_equal(C.defocus_values(quick), np.round(np.arange(1, 10) * 0.2, 9))
-    assert quick["loop"]["iterations"] == 1000
+    assert quick["loop"]["iterations"] == 500
 
 
 def test_test_system_values():

@@ -111,6 +111,70 @@ def test_example_system_validates_and_is_sampled_faithfully(path):
     assert settings.realizations.sweep_window >= defocus.size  # whole grid: best fixed defocus
 
 
+def _system_config(path):
+    """An example system's merged configuration, as a mutable copy."""
+    return copy.deepcopy(load_config(DEFAULT, path))
+
+
+def _refusal(cfg):
+    with pytest.raises(ConfigError) as info:
+        validate_config(cfg)
+    return str(info.value)
+
+
+@pytest.mark.parametrize("path", SYSTEMS, ids=[p.stem for p in SYSTEMS])
+def test_example_system_too_coarsely_sampled_is_refused(path):
+    """The finest sampling below half the system's that leaves sub-apertures unresolved
+    is refused before any computation, naming the key, the 5 % limit and a sampling
+    that passes."""
+    cfg = _system_config(path)
+    tel, wfs = cfg["telescope"], cfg["wfs"]
+
+    def error(n):
+        return subaperture_area_error(tel["diameter_m"], tel["obstruction_m"], n, wfs["rings"])
+
+    finer = range(tel["pupil_pixels"] // 2, 8, -1)
+    coarse = next(n for n in finer if error(n) > MAX_SUBAPERTURE_AREA_ERROR)
+    tel["pupil_pixels"] = coarse
+    message = _refusal(cfg)
+    assert f"'telescope.pupil_pixels': {coarse}" in message and "5%" in message
+    suggested = int(message.split("e.g. ")[1].split(" pixels")[0])
+    assert error(suggested) <= MAX_SUBAPERTURE_AREA_ERROR
+
+
+@pytest.mark.parametrize("path", SYSTEMS, ids=[p.stem for p in SYSTEMS])
+@pytest.mark.parametrize("stage", ["atmosphere", "adaptive"])
+def test_example_system_screen_too_short_is_refused(path, stage):
+    """A screen one column shorter than the run reads is refused, naming the key and
+    the columns needed; the system's own screen is long enough."""
+    from curvao.config.section4_checks import required_screen_columns
+
+    cfg = _system_config(path)
+    validate_config(copy.deepcopy(cfg))
+    if stage == "atmosphere":
+        needed = required_screen_columns(cfg, cfg["loop"]["iterations"], cfg["loop"]["rate_hz"])
+    else:
+        ad = cfg["adaptive"]
+        steps = max(s["steps"] for s in ad["scenarios"].values())
+        needed = required_screen_columns(cfg, steps * ad["iterations_per_seeing"])
+    cols = cfg[stage]["screen_pixels"][1]
+    assert cols >= needed
+    cfg[stage]["screen_pixels"] = [cfg[stage]["screen_pixels"][0], needed - 1]
+    message = _refusal(cfg)
+    assert f"'{stage}.screen_pixels[1]': {needed - 1}" in message
+    assert str(needed) in message
+
+
+@pytest.mark.parametrize("path", SYSTEMS, ids=[p.stem for p in SYSTEMS])
+def test_example_system_fresnel_grid_too_small_is_refused(path):
+    """A fixed Fresnel grid smaller than the outer ring's collection disc is refused."""
+    cfg = _system_config(path)
+    disc = cfg["wfs"]["outer_collection_radius"] * cfg["telescope"]["pupil_pixels"]
+    cfg["wfs"]["grid"] = int(np.ceil(disc)) - 1
+    message = _refusal(cfg)
+    assert f"'wfs.grid': {int(np.ceil(disc)) - 1}" in message and f"{disc:g}" in message
+
+
 # ---------------------------------------------------------------------------------------
 # the calibration store
 # ---------------------------------------------------------------------------------------
