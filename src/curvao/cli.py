@@ -122,6 +122,9 @@ def cmd_loop(args: argparse.Namespace) -> int:
     except ConfigError as err:
         print(f"curvao: {err}", file=sys.stderr)
         return 2
+    if args.realization < 0:
+        print(f"curvao: --realization {args.realization} must be >= 0", file=sys.stderr)
+        return 2
     if not 0 < args.seeing <= 5:
         print(f"curvao: --seeing {args.seeing} must lie in (0, 5] arcsec", file=sys.stderr)
         return 2
@@ -141,6 +144,10 @@ def cmd_loop(args: argparse.Namespace) -> int:
     except StoreIntegrityError as err:
         print(f"curvao: {err}", file=sys.stderr)
         return 2
+    if args.realization:
+        from curvao.system import for_realization
+
+        system = for_realization(system, args.realization)
     sensor = system.sensor(args.defocus)
     n_it = settings.loop.iterations
     log(
@@ -158,6 +165,7 @@ def cmd_loop(args: argparse.Namespace) -> int:
         sensor=sensor,
         keep_voltages=False,
         progress=progress,
+        realization=args.realization,
     )
     wall = time.perf_counter() - t0
     out = {
@@ -169,6 +177,7 @@ def cmd_loop(args: argparse.Namespace) -> int:
         "discard_iterations": res.discard,
         "magnitude": settings.source.magnitude,
         "seed": settings.seed,
+        "realization": args.realization,
         "science_wavelength_m": settings.loop.science_wavelength_m,
         "residual_rms_rad": float(np.mean(res.residual_rms[res.discard :])),
         "fresnel_grid": sensor.n,
@@ -226,6 +235,13 @@ def build_parser() -> argparse.ArgumentParser:
     lp.add_argument("--discard", type=int, help="initial iterations discarded (default: config)")
     lp.add_argument("--magnitude", type=float, help="star magnitude (default: config)")
     lp.add_argument("--seed", type=int, help="master random seed (default: config)")
+    lp.add_argument(
+        "--realization",
+        type=int,
+        default=0,
+        help="realisation whose phase screen and noise stream the loop uses, as in the "
+        "sweep (default: 0)",
+    )
     lp.add_argument(
         "--config",
         action="append",

@@ -96,6 +96,7 @@ def run_loop(
     progress: Callable[[int, int], None] | None = None,
     abort_ratio: float | None = None,
     clock: StageClock | None = None,
+    realization: int = 0,
 ) -> LoopResult:
     """One closed loop of the configured system.
 
@@ -122,6 +123,10 @@ def run_loop(
         Early stop of diverged loops (see :func:`curvao.control.loop.run_closed_loop`).
     clock : StageClock, optional
         Books the loop's time stage by stage (:mod:`curvao.compute.lapclock`).
+    realization : int
+        Realisation of the photon-noise stream
+        (:func:`curvao.pipeline.realizations.loop_seed`), as :func:`run_loops`; the
+        turbulence is ``system``'s screen (:func:`curvao.system.for_realization`).
     """
     n_it, discard, seed, limit = _loop_settings(system, iterations, seed)
     sensor = system.sensor(defocus_m) if sensor is None else sensor
@@ -136,7 +141,7 @@ def run_loop(
         delay_frames=system.settings.loop.delay_frames,
         wavelength_ratio=system.sensing_wavelength / system.science_wavelength,
         noise=photon_noise(system, magnitude),
-        rng=np.random.default_rng(loop_seed(seed, seeing_arcsec, defocus_m, gain)),
+        rng=np.random.default_rng(loop_seed(seed, seeing_arcsec, defocus_m, gain, realization)),
         voltage_limit=limit,
         keep_voltages=keep_voltages,
         progress=progress,
