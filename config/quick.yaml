@@ -13,7 +13,7 @@ imaging:
   exposure_iterations: 200     # frames in the pre-loop long-exposure image (default 500)
 
 # Sweep: 5 seeing x 9 defocus x 3 gains = 135 loops of 500 iterations in realisation 0,
-# and up to 5 defocus values x 3 gains per seeing around its optimum in realisation 1.
+# and up to 3 defocus values x 3 gains per seeing around its optimum in realisation 1.
 sweep:
   seeing_arcsec: {start: 0.2, stop: 1.4, num: 5}   # 0.2, 0.5, 0.8, 1.1, 1.4"
   defocus_m: {start: 0.2, stop: 1.8, step: 0.2}
@@ -29,10 +29,11 @@ adaptive:
     faint: {steps: 5}
     faint_aperture: {steps: 5, magnitudes: [11.0]}
 
-# Two realisations (the second on a defocus window around the first's optimum), so the
-# figures show spreads; the paper-scale run uses more (config/config.yaml).
+# Two realisations (the second on a defocus window of one step each side of the first's
+# optimum), so the figures show spreads; the paper-scale run uses more (config/config.yaml).
 realizations:
   count: 2
+  sweep_window: 1
   longexposure: 2
   k3: 2
   adaptive: 2
