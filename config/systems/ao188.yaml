@@ -26,10 +26,15 @@ loop:
 
 # The optimum defocus scales as f^2 sqrt(N) / D (Eq. 3): D sqrt(N) = 112 m against the
 # paper's 70.7 m, about 1.35 m per arcsec of seeing.
-sweep:                         # calibration study: 6 x 12 x 5 loops per realisation
+bank:
+  defocus_m: {start: 0.2, stop: 3.0, step: 0.2}  # 15 command matrices (188 actuators each)
+
+sweep:                         # calibration study: 6 x 12 x 4 loops per realisation; 4 gains,
+                               #   not 5, to keep the study within 1 h on 2 cores (its loops
+                               #   cost about 3x those of MACAO)
   seeing_arcsec: {start: 0.3, stop: 1.3, num: 6}
   defocus_m: {start: 0.2, stop: 2.4, step: 0.2}
-  gain: {start: 0.2, stop: 1.0, step: 0.2}
+  gain: {start: 0.4, stop: 1.0, step: 0.2}
 
 imaging:
   exposure_iterations: 200
@@ -43,3 +48,4 @@ realizations:
 
 adaptive:
   screen_pixels: [288, 4896]   # a 70 s scenario moves 140 m = 4371 px (and the window); 17 x 288
+  controller: {bounds_m: [0.2, 3.0]}

@@ -273,8 +273,8 @@ def l0_table_csv(ds: xr.Dataset) -> str:
         "strehl_optimum": ds["strehl_optimum"].values,
         "strehl_optimum_spread": ds["strehl_optimum_spread"].values,
     }
-    for i in range(ds.sizes["seeing"]):
-        out.write(",".join(f"{float(columns[name][i]):.6g}" for name, _ in CSV_COLUMNS) + "\n")
+    for i in range(ds.sizes["seeing"]):  # fixed point: 1 um in defocus, 1e-6 in Strehl
+        out.write(",".join(f"{float(columns[name][i]):.6f}" for name, _ in CSV_COLUMNS) + "\n")
     return out.getvalue()
 
 
