@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from curvao.control.bank import make_bank_entry
-from curvao.control.interaction import command_matrix, interaction_matrix
+from curvao.control.interaction import command_matrix, interaction_matrix, isolated_weak_mode
 from paper_system import paper_settings, paper_system
 
 
@@ -22,6 +22,21 @@ def test_filtered_pseudo_inverse_drops_small_singular_values():
     # on the kept modes the command matrix inverts; the filtered ones map to zero
     np.testing.assert_allclose(cmat @ imat @ v[:, :6], v[:, :6], atol=1e-10)
     np.testing.assert_allclose(cmat @ imat @ v[:, 6:], 0, atol=1e-8)
+
+
+def test_an_isolated_weak_kept_mode_is_reported_with_a_threshold_that_filters_it():
+    # PUEO at 0.15 m: the 19th mode at 0.24 % of the largest, the 18th at 34 %
+    sv = np.r_[np.linspace(1.0, 0.34, 18), 0.0024]
+    message = isolated_weak_mode(sv, 19)
+    assert message is not None and "mode 18" in message
+    low, high = (float(v) for v in message.split("between ")[1].split(" filters")[0].split(" and "))
+    assert low == pytest.approx(0.0024, rel=0.01) and high == pytest.approx(0.34, rel=0.01)
+    # a threshold in that interval filters exactly that mode
+    _, _, kept = command_matrix(np.diag(sv), np.sqrt(low * high))
+    assert kept == 18
+    assert isolated_weak_mode(sv, 18) is None  # filtered: nothing to report
+    assert isolated_weak_mode(np.r_[np.linspace(1.0, 0.34, 18), 0.05], 19) is None  # gap < 10
+    assert isolated_weak_mode(np.array([1.0]), 1) is None
 
 
 def test_push_pull_recovers_a_linear_sensor():
