@@ -26,7 +26,7 @@ loop:
 
 calibration:
   svd_threshold: 1.0e-2        # modes below 1 % of the largest singular value are filtered: the
-                               #   PUEO and MACAO banks have one mode the sensor hardly sees (0.01-0.4 %
+                               #   PUEO and MACAO banks have one mode the sensor hardly sees (at most 0.4 %
                                #   of the largest at every bank defocus, the next >= 7 %); the default
                                #   1e-3 keeps it at small defocus, and there its command gain makes
                                #   the loop diverge on some screens (PUEO at 0.15 m, 0.9")
