@@ -17,8 +17,9 @@ Where the published sweep (``--published``, default ``published/paper``) holds o
 default variant's loops, the script prints the largest relative difference from it (zero
 with the published FFTW plans on the published kind of CPU; see docs/publishing.md).
 
-Cost on 2 cores: about 3 min per variant and realisation with the default arguments (the
-0.2 m loops run on 640 px Fresnel grids).
+Cost with the default arguments: about 140 core-s of loops per variant and realisation
+(559 core-s for four realisations on the AMD EPYC machine of docs/performance.md; the
+0.2 m loops run on 640 px Fresnel grids), plus the FFTW planning of a first run.
 """
 
 from __future__ import annotations

@@ -144,10 +144,9 @@ def cmd_loop(args: argparse.Namespace) -> int:
     except StoreIntegrityError as err:
         print(f"curvao: {err}", file=sys.stderr)
         return 2
-    if args.realization:
-        from curvao.system import for_realization
+    from curvao.system import for_realization
 
-        system = for_realization(system, args.realization)
+    system = for_realization(system, args.realization)  # realisation 0: the system itself
     sensor = system.sensor(args.defocus)
     n_it = settings.loop.iterations
     log(
