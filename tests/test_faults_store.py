@@ -126,16 +126,41 @@ def test_loop_refuses_bank_with_deleted_chunk(results, capsys):
 
 
 def test_loop_refuses_truncated_chunk_naming_the_variable(results, capsys):
-    """A truncated chunk gave a long blosc traceback naming no variable."""
+    """A truncated chunk gave a long blosc traceback naming no variable.
+
+    Its size gives it away; it is not decoded, since Blosc would read past its end (and,
+    with the freed memory of the full chunk behind it, could return the old values).
+    """
     chunk = _chunks(results / "system.zarr" / "influence")[0]
+    full = chunk.stat().st_size
     _truncate(chunk)
     assert main(_loop(results)) == 2
     err = capsys.readouterr().err
     assert f"{results / 'system.zarr'} is damaged" in err
-    assert "variable 'influence': a chunk cannot be decoded" in err
+    rel = chunk.relative_to(results / "system.zarr" / "influence").as_posix()
+    assert f"variable 'influence': file {rel} has {full // 2} bytes, {full} when written" in err
+    assert "cannot be decoded" not in err
     assert len(err.splitlines()) <= 5, err
     with pytest.raises(store.StoreIntegrityError, match="'influence'"):
         store.open_store(results / "system.zarr")
+
+
+def test_loop_refuses_undecodable_chunk_of_the_right_size(results, capsys):
+    """A chunk overwritten in place at its size, so that the codec rejects it: the
+    compressed stream's Zstandard frame marker is zeroed (the Blosc header, and with it
+    the length Blosc reads, is left as it was)."""
+    chunk = _chunks(results / "system.zarr" / "influence")[0]
+    data = bytearray(chunk.read_bytes())
+    magic = data.find(bytes.fromhex("28b52ffd"))
+    assert magic >= 16, "no Zstandard frame after the Blosc header"
+    data[magic : magic + 4] = bytes(4)
+    chunk.write_bytes(bytes(data))
+    assert main(_loop(results)) == 2
+    err = capsys.readouterr().err
+    assert f"{results / 'system.zarr'} is damaged" in err
+    assert "variable 'influence': a chunk cannot be decoded" in err
+    assert "bytes," not in err  # the size is right
+    assert len(err.splitlines()) <= 5, err
 
 
 @pytest.mark.parametrize(("key", "value"), [("seed", 7), ("pixel_size_m", 0.05)])

@@ -359,6 +359,10 @@ def verify_store(path: str | os.PathLike) -> Verification:
     problems = _attribute_problems(group, recorded)
     files, damaged = _file_problems(where, recorded)
     problems += files
+    # A variable with a missing or truncated file is not decoded: Blosc reads a chunk up to
+    # the length its header records, past the end of a truncated one, so what it returns
+    # (an error, or values from whatever memory follows) means nothing.
+    unreadable = set(damaged)
     arrays = dict(group.arrays())
     want_values, want_meta = recorded.get("values", {}), recorded.get("metadata", {})
     for name in sorted(set(want_values) | set(arrays)):
@@ -377,6 +381,8 @@ def verify_store(path: str | os.PathLike) -> Verification:
                 "as units) differ from those recorded when the store was written"
             )
             damaged.append(name)
+        if name in unreadable:
+            continue
         try:
             values = _values_digest(arr)
         except Exception as err:  # a chunk the codecs cannot decode (truncated, overwritten)
