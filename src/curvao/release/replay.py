@@ -223,8 +223,8 @@ def replay_in_process(
     Parameters
     ----------
     run_dir : path
-        Published run directory with ``config.yaml`` and ``sweep.zarr`` (and, where it was
-        kept, ``fftw-wisdom.json``, used for the replay's transforms).
+        Published run directory with ``config.yaml`` and ``sweep.zarr`` or sweep parts
+        (and, where it was kept, ``fftw-wisdom.json``, used for the replay's transforms).
     tasks : int
         Sweep tasks (realisation, seeing, defocus) to replay, at random among the
         finished ones of the cheapest grid.
@@ -233,7 +233,8 @@ def replay_in_process(
     seed : int, optional
         Seed of the random choice (None: a new choice every call).
     sweep : path, optional
-        The published store to compare with (default ``run_dir/sweep.zarr``).
+        The published store to compare with (default ``run_dir/sweep.zarr``): the merged
+        sweep or one part (``parts/sweep/realization_<r>/seeing_<i>.zarr``).
 
     Returns
     -------
@@ -261,7 +262,8 @@ def replay_in_process(
     picks = [candidates[k] for k in chosen]
     ds = make_system_dataset(settings)
     base = System.from_dataset(ds, settings)
-    seeing, defocus, gains = settings.sweep.axes()
+    # the store's own coordinates: a sweep part holds one seeing value of the grid
+    seeing, defocus, gains = (sweep[c].values for c in ("seeing", "defocus", "gain"))
     abort = settings.sweep.abort_ratio
     out: list[Replayed] = []
     for a, i, j in picks:
