@@ -29,7 +29,11 @@ realisations, as ``a TT + b HO`` (the mirror follows the tip-tilt fully and part
 rest). The mirror variance the loops would average over many screens is then ``a TT_ens +
 b HO_ens``, and the script refits k3 on it: k3 without the tip-tilt luck of the store's
 few screens. Its error combines the fit's with ``3/5`` of the relative standard error of
-the ensemble's mirror variance (k3 scales as the variance to the power -3/5).
+the ensemble's mirror variance (k3 scales as the variance to the power -3/5). A second
+refit takes the mirror variance as a fixed fraction of the turbulence per seeing instead,
+which needs no split into ``TT`` and ``HO`` (with two realisations of nearly the same
+tip-tilt, ``a`` and ``b`` are poorly determined), and the spread of the k3 that a
+calibration on a single screen of the ensemble would give.
 ``--ensemble-subharmonics K`` makes the ensemble's screens with ``K`` subharmonic levels
 instead of ``atmosphere.subharmonics`` (0: a plain FFT screen, as YAO's
 ``create_phase_screens``, which has less tip-tilt), the loops' ``a`` and ``b`` kept.
@@ -182,6 +186,23 @@ def main() -> int:
         f"k3: stored {float(k3.k3):.3f} +- {float(k3.k3_uncertainty):.3f}; at the ensemble "
         f"mean variance {k3_ens:.3f} +- {err:.3f}"
     )
+    # cross-check without the split into TT and HO (which two nearly equal screens cannot
+    # constrain): the mirror variance a fixed fraction rho of the turbulence per seeing
+    turb = (tt + ho)[:, None] * scale[None, :]
+    rho = np.nanmean(mirror, axis=0) / turb.mean(axis=0)
+    total = ens_tt + ens_ho
+    k3_rho, fit_rho, _ = fit_k3(rho * total.mean() * unit, l0, lam_s, ratio, n_sub)
+    rel_rho = total.std(ddof=1) / np.sqrt(total.size) / total.mean()
+    err_rho = k3_rho * np.hypot(fit_rho / k3_rho, 0.6 * rel_rho)
+    print(
+        f"  with mirror = rho x turbulence (rho {np.round(rho, 3).tolist()}): "
+        f"{k3_rho:.3f} +- {err_rho:.3f}"
+    )
+    # what a calibration on one screen of the ensemble gives (the fit through the origin
+    # scales as the variance to the power -3/5)
+    one = k3_rho * (total.mean() / total) ** 0.6
+    lo, mid, hi = np.percentile(one, [16, 50, 84])
+    print(f"  k3 from one screen: median {mid:.3f}, 16-84 % {lo:.3f} - {hi:.3f}")
     return 0
 
 
