@@ -106,6 +106,57 @@ def test_without_subharmonics_large_scales_are_missing(kolmogorov_512):
     assert np.all(ratio < ratio_sh)
 
 
+def _disc_variances(n_screens: int, subharmonics: int, seed: int = 0):
+    """Pupil variances of Kolmogorov screens over a 64 px disc, per (D/r0)^(5/3):
+    piston removed, and piston and tip-tilt removed; one mean over 6 windows along a
+    64 x 640 strip (the shape of the Sec. 4 screens) per screen."""
+    d = 64
+    yy, xx = np.mgrid[:d, :d] + 0.5
+    disc = (yy - d / 2) ** 2 + (xx - d / 2) ** 2 <= (d / 2) ** 2
+    y, x = yy[disc], xx[disc]
+    plane = np.stack([np.ones_like(x), x - x.mean(), y - y.mean()], axis=1)
+    fit = np.linalg.pinv(plane)
+    rng = np.random.default_rng(seed)
+    piston, tilt = [], []
+    for _ in range(n_screens):
+        screen = make_phase_screen((d, 10 * d), rng, subharmonics)
+        windows = [screen[:, c : c + d][disc] for c in range(0, 9 * d + 1, 96)]
+        piston.append(np.mean([np.var(w) for w in windows]))
+        tilt.append(np.mean([np.var(w - plane @ (fit @ w)) for w in windows]))
+    return np.array(piston) / d ** (5 / 3), np.array(tilt) / d ** (5 / 3)
+
+
+@pytest.mark.slow
+def test_pupil_variances_match_noll():
+    """Noll (1976, JOSA 66, 207): over a disc of diameter D, Kolmogorov phase has variance
+    1.0299 (D/r0)^(5/3) with the piston removed and 0.134 (D/r0)^(5/3) with piston and
+    tip-tilt removed. The first is mostly tip-tilt, which the subharmonics carry (Eq. 5's
+    k3 depends on it); it scatters by ~50 % per screen, the second by ~18 %.
+
+    Measured on 300 screens, seeds 0-2: 1.015-1.075 +- 0.03 and 0.133-0.135 +- 0.0014;
+    without subharmonics 0.59 and 0.133 (150 screens of seed 0: 0.93 +- 0.034, so fewer
+    screens would make the tolerance tight). Tolerances: 300 screens, 12 % and 5 % (about
+    4 standard errors), and without subharmonics (100 screens) the piston-removed check
+    must fail.
+    """
+    piston, tilt = _disc_variances(300, 3)
+    sem_p = piston.std(ddof=1) / np.sqrt(piston.size)
+    sem_t = tilt.std(ddof=1) / np.sqrt(tilt.size)
+    print(
+        f"piston removed {piston.mean():.4f} +- {sem_p:.4f}; "
+        f"tilt removed {tilt.mean():.4f} +- {sem_t:.4f}"
+    )
+    assert abs(piston.mean() / 1.0299 - 1) < 0.12
+    assert abs(tilt.mean() / 0.134 - 1) < 0.05
+    assert 0.12 > 2.5 * sem_p / 1.0299 and 0.05 > 2.5 * sem_t / 0.134
+    plain, plain_tilt = _disc_variances(100, 0)
+    print(
+        f"no subharmonics: piston removed {plain.mean():.4f}, tilt removed {plain_tilt.mean():.4f}"
+    )
+    assert plain.mean() / 1.0299 < 0.75  # the tip-tilt a plain FFT screen misses
+    assert abs(plain_tilt.mean() / 0.134 - 1) < 0.05  # the higher orders are there
+
+
 def test_rows_of_a_wide_screen_are_not_periodic():
     # A 64 x 512 screen is cut from a 512 x 512 FFT period (decimated transform): the
     # vertical structure function keeps growing up to 60 px; a 64-row period would
