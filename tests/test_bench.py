@@ -37,15 +37,33 @@ def test_bench_loop_keys_and_baseline_agreement(tmp_path, capsys):
     assert printed["baseline_max_strehl_difference"] < 1e-5
 
 
-def test_mirror_seconds_alone_times_the_loops_product():
-    """The product's time grows with the influence matrix: twenty times as many pupil
-    pixels take longer."""
-    rng = np.random.default_rng(1)
-    small = rng.standard_normal((80, 20_000)).astype(np.float32)
-    large = rng.standard_normal((80, 400_000)).astype(np.float32)
-    t_small = bench.mirror_seconds_alone(small, repeats=30)
-    t_large = bench.mirror_seconds_alone(large, repeats=30)
-    assert 0 < t_small < t_large
+def test_mirror_seconds_alone_times_the_loops_product(monkeypatch):
+    """It times :func:`curvao.control.loop.mirror_phases` on the given matrix, cast to
+    float32, and returns the median. The product is replaced by one of known duration (a
+    sleep proportional to the pupil pixels): timing the real product made the test depend
+    on the machine's load (with other processes busy, OpenBLAS's threads made a 20 times
+    larger product take as long, 8 ms, as the small one)."""
+    import time
+
+    from curvao.control import loop
+
+    seen = []
+
+    def product(volts, ppv, out):
+        seen.append((ppv.dtype, ppv.shape, volts.shape))
+        time.sleep(ppv.shape[1] * 5e-8)  # 1 ms per 20 000 pixels
+        return out
+
+    monkeypatch.setattr(loop, "mirror_phases", product)
+    small = np.zeros((80, 20_000))
+    large = np.zeros((80, 400_000))
+    t_small = bench.mirror_seconds_alone(small, repeats=5)
+    t_large = bench.mirror_seconds_alone(large, repeats=5)
+    assert {dtype for dtype, _, _ in seen} == {np.dtype(np.float32)}
+    assert {shape for _, shape, _ in seen} == {small.shape, large.shape}
+    assert all(volts == (1, 80) for _, _, volts in seen)
+    assert len(seen) == 2 * (5 + 1)  # one warm-up call each
+    assert 1e-3 <= t_small < 20e-3 <= t_large
 
 
 def test_fft_probe_leaves_the_loops_numbers_unchanged():
