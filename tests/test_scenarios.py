@@ -148,6 +148,44 @@ def test_k3_dataset_from_synthetic_series(cfg, settings):
         assert "units" in var.attrs and "long_name" in var.attrs, name
 
 
+def test_k3_dataset_leaves_out_diverged_loops(cfg, settings):
+    """A diverged k3 loop (the PUEO-like bank with its weak mode kept gave k3 = 0.017): its
+    series is kept and flagged, every mean and fit leaves it out."""
+    n = int(cfg["adaptive"]["k3"]["iterations"])
+    n_real = cfg["realizations"]["k3"]
+    assert n_real >= 2
+    fits = synthetic_fits(cfg, l0=[0.5, 1.0])
+    c = float(cfg["wfs"]["wavelength_m"]) * 60.0**2 * np.sqrt(12)
+    s0, s1 = (float(v) for v in fits.seeing)
+    var = {s0: (0.5 / (1.3 * c)) ** (5 / 3), s1: (1.0 / (1.3 * c)) ** (5 / 3)}
+    series = {
+        (r, s): {"mirror_variance": np.full(n, v), "strehl": np.full(n, 0.4)}
+        for r in range(n_real)
+        for s, v in var.items()
+    }
+    clean = k3_calibration.make_k3_dataset(fits, series, settings)
+    assert not clean["diverged"].values.any() and clean.attrs["diverged_loops"] == 0
+    # realisation 1 at the second seeing runs away: variance 1000x, Strehl ~0
+    series[(1, s1)] = {
+        "mirror_variance": np.full(n, 1000 * var[s1]),
+        "strehl": np.full(n, 1e-3),
+        "diverged": True,
+    }
+    ds = k3_calibration.make_k3_dataset(fits, series, settings)
+    assert ds["diverged"].values.tolist()[1] == [False, True]
+    assert ds.attrs["diverged_loops"] == 1
+    np.testing.assert_allclose(float(ds.k3), float(clean.k3), rtol=1e-12)
+    assert float(ds.k3) == pytest.approx(1.3, rel=1e-6)
+    assert np.isnan(float(ds.variance_mean[1, 1]))
+    assert float(ds.variance_mean_pooled[1]) == pytest.approx(var[s1], rel=1e-12)
+    assert bool(ds.in_fit[1])
+    np.testing.assert_allclose(ds["mirror_variance"].values[1, 1], 1000 * var[s1])  # kept
+    # without the flag the same series drags k3 far down: the flag is what protects it
+    series[(1, s1)].pop("diverged")
+    unflagged = k3_calibration.make_k3_dataset(fits, series, settings)
+    assert float(unflagged.k3) < 0.9 * float(clean.k3)
+
+
 # ---------------------------------------------------------------------------------------
 # turbulence and screen
 

@@ -20,7 +20,9 @@ Store
 ``results/k3.zarr`` (:func:`make_k3_dataset`), coordinates ``realization``,
 ``seeing``, ``iteration``, ``estimate`` (the iteration before which a windowed variance
 is taken): ``l0``, ``g0`` (seeing) from the fits; ``mirror_variance`` [rad2] and
-``strehl`` (realization, seeing, iteration) of the k3 loops; ``variance_estimates``
+``strehl`` (realization, seeing, iteration) of the k3 loops; ``diverged`` (realization,
+seeing), a loop whose final residual exceeds ``sweep.divergence_ratio`` times the open
+loop's, which every mean and fit leaves out; ``variance_estimates``
 (realization, seeing, estimate) [rad2]; ``variance_mean``, ``variance_std`` [rad2],
 ``eq5_abscissa``, ``eq5_abscissa_std`` [m], ``strehl_mean`` (realization, seeing);
 ``k3_realization``, ``k3_realization_uncertainty`` (realization); the pooled fit's
@@ -179,8 +181,9 @@ def make_k3_dataset(
         (:func:`curvao.pipeline.defocus_law.reference_realization`), the loops' defocus and gain.
     series : mapping
         ``{(realization, seeing): {"mirror_variance": (iterations,), "strehl":
-        (iterations,)}}`` of the loops that ran, realisations ``0 .. realizations.k3 -
-        1``; a (realisation, seeing) without an entry (no finite l0) gets NaN.
+        (iterations,), "diverged": bool (optional, default False)}}`` of the loops that
+        ran, realisations ``0 .. realizations.k3 - 1``; a (realisation, seeing) without an
+        entry (no finite l0) gets NaN, a diverged loop is kept but left out of the means.
     settings : Settings
         The configuration.
 
@@ -212,6 +215,7 @@ def make_k3_dataset(
     g0 = np.asarray(fits["g0"].transpose("seeing").values, dtype=float)
     var_series = np.full((n_real, ns, n_it), np.nan)
     strehl_series = np.full((n_real, ns, n_it), np.nan)
+    diverged = np.zeros((n_real, ns), dtype=bool)
     for (r, key), values in series.items():
         if not 0 <= int(r) < n_real:
             raise ValueError(
@@ -221,9 +225,10 @@ def make_k3_dataset(
         if hit.size:
             var_series[int(r), hit[0]] = values["mirror_variance"]
             strehl_series[int(r), hit[0]] = values["strehl"]
+            diverged[int(r), hit[0]] = bool(values.get("diverged", False))
     est = np.full((n_real, ns, n_it - start), np.nan)
     for r, i in np.ndindex(n_real, ns):
-        if np.all(np.isfinite(var_series[r, i])):
+        if not diverged[r, i] and np.all(np.isfinite(var_series[r, i])):
             est[r, i] = variance_estimates(var_series[r, i], start, window)
     lam_s = settings.wfs.wavelength_m
     ratio = settings.telescope.focal_ratio
@@ -242,6 +247,10 @@ def make_k3_dataset(
     pooled_mean, pooled_std = _mean_std(
         np.ascontiguousarray(est.transpose(1, 0, 2)).reshape(ns, -1)
     )
+    for i in np.flatnonzero(diverged.any(axis=0)):  # there, pool the loops that converged
+        kept = est[~diverged[:, i], i].reshape(1, -1)
+        if kept.size:
+            (pooled_mean[i],), (pooled_std[i],) = _mean_std(kept)
     in_fit = np.isfinite(pooled_mean) & np.isfinite(l0)
     if in_fit.sum() < 2:
         raise ValueError(
@@ -271,6 +280,12 @@ def make_k3_dataset(
                 strehl_series,
                 "1",
                 "instantaneous Strehl at the imaging wavelength",
+            ),
+            "diverged": _var(
+                per_seeing,
+                diverged,
+                "1",
+                "k3 loop diverged (sweep.divergence_ratio); left out of every mean and fit",
             ),
             "variance_estimates": _var(
                 (*per_seeing, "estimate"),
@@ -370,6 +385,7 @@ def make_k3_dataset(
             "k3_spread": float(k3_spread),
             "k3_mean": float(k3_mean),
             "fit_points": int(in_fit.sum()),
+            "diverged_loops": int(diverged.sum()),
             "realizations": n_real,
             "iterations": n_it,
             "start": start,

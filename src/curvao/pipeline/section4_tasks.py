@@ -30,6 +30,7 @@ from curvao.pipeline.scenarios import (
     run_scenario,
 )
 from curvao.pipeline.section4 import FITS_VARIABLES, adaptive_system
+from curvao.pipeline.sweep import loop_summary
 from curvao.pipeline.tasks import TaskRunner, WorkerInputs, worker_cached
 from curvao.store.schema import require
 
@@ -93,7 +94,12 @@ def k3_task(
         ctx.system_of(realization), cmat, seeing_arcsec, defocus, gain, sensor=sensor,
         realization=realization,
     )  # fmt: skip
-    out = {"mirror_variance": res.mirror_variance, "strehl": res.strehl_series}
+    out = {
+        "mirror_variance": res.mirror_variance,
+        "strehl": res.strehl_series,
+        # the sweep's criterion: final residual above divergence_ratio x open loop
+        "diverged": loop_summary(res, settings.sweep.divergence_ratio)["diverged"],
+    }
     return int(realization), seeing_arcsec, out, time.perf_counter() - t0
 
 
@@ -188,7 +194,18 @@ def run_k3_stage(
             report,
             lambda r: f"k3 loop at {r[1]:.3f} arcsec, realisation {r[0]}",
         )
-    return make_k3_dataset(fits, {(r[0], r[1]): r[2] for r in out}, settings, fits_path)
+    ds = make_k3_dataset(fits, {(r[0], r[1]): r[2] for r in out}, settings, fits_path)
+    bad = [
+        f'{float(ds.seeing[i]):.3f}" (realisation {int(ds.realization[r])})'
+        for r, i in zip(*np.nonzero(ds["diverged"].values), strict=True)
+    ]
+    if bad:
+        report(
+            f"k3: WARNING {len(bad)} loop(s) diverged and are left out of the k3 fit: "
+            + ", ".join(bad)
+            + " (see calibration.svd_threshold and docs/calibration.md)"
+        )
+    return ds
 
 
 def run_scenario_runs(
