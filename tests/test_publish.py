@@ -73,6 +73,20 @@ def test_stores_are_archived_and_a_fresh_workdir_resumes_from_them(kept_run):
     assert (dest / "fftw-wisdom.json").is_file()
     manifest = json.loads((dest / "manifest.json").read_text())
     assert manifest["stores"] == sorted(Path(t).name for t in finals)
+    # the bulky arrays of the published copies are rounded (curvao.release.compact), and
+    # the rounding is on record in the stores, the ledger and the manifest
+    from curvao.release.compact import ROUNDING
+
+    for name in ("adaptive.zarr", "longexposure.zarr"):
+        rules = ROUNDING[name.removesuffix(".zarr")]
+        ds = open_store(dest / name)
+        rounded = {v: b for v, b in rules.items() if v in ds.data_vars}
+        assert rounded and ds.attrs["published_rounding"] == rounded
+        assert all(ds[v].attrs["rounded_mantissa_bits"] == b for v, b in rounded.items())
+        assert ledger[name]["rounded_mantissa_bits"] == rules
+        assert manifest["published_rounding"][name] == rounded
+    assert "published_rounding" not in open_store(dest / "k3.zarr").attrs
+    assert manifest["published_bytes"] > 0
     # a fresh working directory (as on another machine): every kept store comes from the
     # archive, and no job but the rebuilt inputs' and the figures' runs
     publish.run(dest, root / "work2", allow_modified=True)

@@ -8,7 +8,8 @@ package tree made it, on which CPU, in how many seconds), and can be committed a
 later invocation, on a fresh clone, first rebuilds the cheap inputs (system, FFT plans,
 bank), restores the archived stores into ``results/`` (:func:`restore`) and goes on with
 the others. When every part is there, the remaining stages run one at a time, each store
-copied into the run directory (and committed) as soon as it is made; last come the
+copied into the run directory, its bulky arrays rounded for publication
+(:mod:`curvao.release.compact`) and committed as soon as it is made; last come the
 figures and a manifest (:func:`write_manifest`).
 
 One physics: every archived part must come from one ``package_tree`` (the git tree hash
@@ -45,6 +46,7 @@ from pathlib import Path
 from curvao.config.loading import load_settings
 from curvao.config.settings import Settings
 from curvao.pipeline import realizations as rz
+from curvao.release.compact import compact_run
 from curvao.store.origin import source_identity
 
 __all__ = [
@@ -336,16 +338,20 @@ def run(
         if (workdir / target).exists():
             continue
         _snakemake(workdir, configfile, [target], cores)
-        if archive(workdir, dest, [target], kind="final") and commit:
-            _git_commit(dest, f"published run: {Path(target).relative_to('results')}")
+        if archive(workdir, dest, [target], kind="final"):
+            compact_run(dest)
+            if commit:
+                _git_commit(dest, f"published run: {Path(target).relative_to('results')}")
     _snakemake(workdir, configfile, ["all"], cores)
     archive(workdir, dest, final_targets(settings), kind="final")
+    compact_run(dest)
     figures = workdir / "results" / "figures"
     if figures.exists():
         (dest / "figures").mkdir(exist_ok=True)
         for png in figures.glob("*.png"):
             shutil.copy2(png, dest / "figures" / png.name)
     write_manifest(dest, settings, workdir, allow_modified)
+    compact_run(dest)  # records the rounding and the bytes in the manifest
     if commit:
         _git_commit(dest, "published run: final stores, figures and manifest")
 
