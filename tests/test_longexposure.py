@@ -29,6 +29,7 @@ from curvao.optics import focal_plane
 from curvao.optics.pupil import make_annular_pupil
 from curvao.pipeline.longexposure import (
     _TiltMeter,
+    describe_cost,
     exposure_offsets,
     image_grid_size,
     make_longexposure_dataset,
@@ -100,6 +101,20 @@ def test_recentre_equals_removing_the_tilt_from_the_phases():
     # the tilt meter reads the slope back from phases on the pupil pixels
     meter = _TiltMeter(pupil, dx)
     np.testing.assert_allclose(meter((base[0] + tilt)[pupil] - base[0][pupil]), slope, rtol=1e-9)
+
+
+def test_the_stage_states_its_cost_in_exposures_and_transforms(longexp, settings, system_ds):
+    system = System.from_dataset(system_ds, settings)
+    n_real = longexp.sizes["realization"]
+    n_seeing = longexp.sizes["seeing"]
+    frames = settings.imaging.exposure_iterations
+    line = describe_cost(settings, system.pupil)
+    assert line.startswith(
+        f"longexposure: {n_real} realisations x {n_seeing} seeing values = "
+        f"{n_real * n_seeing} long exposures of {frames} frames, each frame one "
+        f"{longexp.sizes['image_x']} px image FFT"
+    )
+    assert f"({n_real * n_seeing * frames / 1e6:.3g} M transforms" in line
 
 
 def test_longexposure_dataset_schema(longexp, settings):

@@ -9,15 +9,21 @@ if __name__ == "__main__":
     import time
 
     from curvao import store
-    from curvao.pipeline.longexposure import make_longexposure_dataset
+    from curvao.pipeline.longexposure import describe_cost, make_longexposure_dataset
+    from curvao.pipeline.tasks import eta_text
     from curvao.store.schema import load_system
 
     start = time.perf_counter()
     settings = rule_settings(smk)
     system = load_system(smk.input.system, settings)
+    log.info(describe_cost(settings, system.pupil))
 
     def progress(i: int, count: int, seeing: float) -> None:
-        log.info("seeing %.3f arcsec done (%d/%d)", seeing, i + 1, count)
+        elapsed = time.perf_counter() - start
+        log.info(
+            "seeing %.3f arcsec done (%d/%d), elapsed %.0f s%s",
+            seeing, i + 1, count, elapsed, eta_text(i + 1, count, elapsed),
+        )  # fmt: skip
 
     ds = make_longexposure_dataset(system, settings, progress=progress)
     ds.attrs.update(store.provenance(settings, "longexposure"))

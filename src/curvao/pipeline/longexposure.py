@@ -257,6 +257,32 @@ def recentre(image: np.ndarray, centre_px: tuple[float, float]) -> np.ndarray:
     return scipy.fft.fftshift(scipy.fft.ifft2(spec, workers=1).real)
 
 
+def describe_cost(settings: Settings, pupil: np.ndarray) -> str:
+    """One line: the long exposures the stage makes and the transforms they take.
+
+    Parameters
+    ----------
+    settings : Settings
+        ``realizations.longexposure``, ``sweep.seeing_arcsec``,
+        ``imaging.exposure_iterations`` and ``imaging.oversampling``.
+    pupil : ndarray of bool
+        The pupil mask (sets the image grid, :func:`image_grid_size`).
+    """
+    from curvao.pipeline import realizations as rz
+
+    n_real = rz.count(settings, "longexposure")
+    n_seeing = settings.sweep.axes()[0].size
+    frames = settings.imaging.exposure_iterations
+    n_fft = focal_plane.fft_size(image_grid_size(pupil, settings.imaging.oversampling),
+                                 settings.imaging.oversampling)  # fmt: skip
+    exposures = n_real * n_seeing
+    return (
+        f"longexposure: {n_real} realisations x {n_seeing} seeing values = {exposures} long "
+        f"exposures of {frames} frames, each frame one {n_fft} px image FFT "
+        f"({exposures * frames / 1e6:.3g} M transforms, one process)"
+    )
+
+
 def make_longexposure_dataset(
     system: System,
     settings: Settings,

@@ -123,8 +123,12 @@ def scenario_task(
     return int(realization), scenario.name, mode, out, time.perf_counter() - t0
 
 
-def describe_loops(settings: Settings, loops: Sequence[tuple[float, int]]) -> str:
-    """One line: the number of loops, their iterations, and the iterations per Fresnel grid.
+def describe_loops(
+    settings: Settings, loops: Sequence[tuple[float, int]], workers: int | None = None
+) -> str:
+    """One line: the number of loops, their iterations, the iterations per Fresnel grid
+    and, given ``workers`` and recorded FFT plans, the FFT floor
+    (:func:`curvao.pipeline.tasks.fft_floor_seconds`, a lower bound of the stage's time).
 
     Parameters
     ----------
@@ -132,7 +136,10 @@ def describe_loops(settings: Settings, loops: Sequence[tuple[float, int]]) -> st
         The configuration (the grids of :func:`curvao.system.fresnel_grids`).
     loops : sequence of (defocus [m], iterations)
         One entry per loop; a defocus outside the bank counts as grid 0.
+    workers : int, optional
+        Processes running the loops side by side.
     """
+    from curvao.pipeline.tasks import fft_floor_seconds
     from curvao.system import fresnel_grids
 
     grids = fresnel_grids(settings)
@@ -144,7 +151,11 @@ def describe_loops(settings: Settings, loops: Sequence[tuple[float, int]]) -> st
         by_grid[n] = by_grid.get(n, 0) + int(iterations)
     total = sum(by_grid.values())
     parts = ", ".join(f"{n} px: {it / 1e6:.3g} M" for n, it in sorted(by_grid.items()))
-    return f"{len(loops)} loops, {total / 1e6:.3g} M iterations; by Fresnel grid {parts}"
+    line = f"{len(loops)} loops, {total / 1e6:.3g} M iterations; by Fresnel grid {parts}"
+    floor = None if workers is None else fft_floor_seconds(by_grid, workers)
+    if floor is not None:
+        line += f"; FFT floor {floor / 3600:.2f} h on {workers} workers (a lower bound)"
+    return line
 
 
 def _open(path: str | os.PathLike) -> xr.Dataset:
@@ -184,7 +195,7 @@ def run_k3_stage(
     n_it = settings.adaptive.k3.iterations
     report(
         f"k3: {len(order)} seeing values x {n_real} realisations: "
-        + describe_loops(settings, [(t[4], n_it) for t in tasks])
+        + describe_loops(settings, [(t[4], n_it) for t in tasks], n_workers)
         + f"; Sec. 4 screen {list(settings.adaptive.screen_pixels)} px per realisation"
     )
     with TaskRunner(n_workers, scheduler) as runner:
@@ -282,7 +293,9 @@ def run_scenario_runs(
     per = settings.adaptive.iterations_per_seeing
     report(
         f"{len(scenarios)} scenario runs x {len(MODES)} modes x {n_real} realisations: "
-        + describe_loops(settings, [(t[5].initial_defocus, len(t[3].steps) * per) for t in tasks])
+        + describe_loops(
+            settings, [(t[5].initial_defocus, len(t[3].steps) * per) for t in tasks], n_workers
+        )
         + " (adjusted runs counted at their initial defocus)"
     )
     with TaskRunner(n_workers, scheduler) as runner:

@@ -269,19 +269,13 @@ def task_cost(settings: Settings, tasks: Sequence[tuple[int, int, int]]) -> dict
 def describe_cost(settings: Settings, tasks: Sequence[tuple[int, int, int]], workers: int) -> str:
     """One line: the tasks' loop iterations per grid and, where the FFT plans recorded
     their time per iteration (``results/fft_plans.json``), the FFT floor on ``workers``."""
-    import json
+    from curvao.pipeline.tasks import fft_floor_seconds
 
     cost = task_cost(settings, tasks)
     parts = ", ".join(f"{n} px: {it / 1e6:.2f} M" for n, it in cost.items())
     line = f"{len(tasks)} tasks, loop iterations by grid {parts}"
-    plans = Path("results/fft_plans.json")
-    try:
-        recorded = json.loads(plans.read_text())["grids"]
-        timing = {int(g["grid"]): float(g["transform_ms"]) for g in recorded}
-    except (OSError, KeyError, ValueError, TypeError, AttributeError):
-        return line
-    if all(n in timing for n in cost):
-        floor = sum(timing[n] * 1e-3 * it for n, it in cost.items()) / max(workers, 1)
+    floor = fft_floor_seconds(cost, workers)
+    if floor is not None:
         line += (
             f"; FFT floor {floor / 3600:.2f} h on {workers} workers (the loops take about "
             "1.4-1.8x their FFTs)"

@@ -14,8 +14,10 @@ The sweep and the Sec. 4 stages share both:
 
 from __future__ import annotations
 
+import json
 import time
-from collections.abc import Callable, Hashable, Iterable, Sequence
+from collections.abc import Callable, Hashable, Iterable, Mapping, Sequence
+from pathlib import Path
 from typing import TYPE_CHECKING, Any, TypeVar
 
 import numpy as np
@@ -29,7 +31,19 @@ from curvao.wfs.curvature import CurvatureSensor
 if TYPE_CHECKING:
     from curvao.config.settings import Settings
 
-__all__ = ["TaskRunner", "WorkerInputs", "clear_worker_cache", "worker_cached"]
+__all__ = [
+    "FFT_PLANS",
+    "TaskRunner",
+    "WorkerInputs",
+    "clear_worker_cache",
+    "eta_text",
+    "fft_floor_seconds",
+    "worker_cached",
+]
+
+#: Where the FFT-plans rule records each Fresnel grid's time per transform (relative to the
+#: directory Snakemake runs in).
+FFT_PLANS = Path("results/fft_plans.json")
 
 T = TypeVar("T")
 
@@ -52,6 +66,48 @@ def worker_cached(kind: str, key: Hashable, build: Callable[[], T]) -> T:
 def clear_worker_cache() -> None:
     """Forget every kept value (tests; a worker that must reread its stores)."""
     _KEPT.clear()
+
+
+def fft_floor_seconds(
+    iterations_by_grid: Mapping[int, int], workers: int, plans: str | Path = FFT_PLANS
+) -> float | None:
+    """Wall seconds the transforms alone of some loop iterations take on ``workers``.
+
+    One iteration's transforms are timed per Fresnel grid by the FFT-plans rule
+    (``transform_ms`` in ``results/fft_plans.json``); the loops themselves take longer
+    (the sweep's log reports the ratio of every task), so this is a lower bound of a
+    stage's cost.
+
+    Parameters
+    ----------
+    iterations_by_grid : mapping
+        ``{grid [px]: loop iterations}``.
+    workers : int
+        Processes running the loops side by side.
+    plans : path
+        The recorded FFT plans.
+
+    Returns
+    -------
+    float or None
+        None where the plans are not recorded, or lack one of the grids.
+    """
+    try:
+        recorded = json.loads(Path(plans).read_text())["grids"]
+        timing = {int(g["grid"]): float(g["transform_ms"]) for g in recorded}
+    except (OSError, KeyError, ValueError, TypeError, AttributeError):
+        return None
+    if not all(int(n) in timing for n in iterations_by_grid):
+        return None
+    total = sum(timing[int(n)] * 1e-3 * it for n, it in iterations_by_grid.items())
+    return total / max(int(workers), 1)
+
+
+def eta_text(done: int, total: int, elapsed_s: float) -> str:
+    """``"eta N s"`` for the tasks left, at the mean rate so far ("" when all are done)."""
+    if done <= 0 or done >= total:
+        return ""
+    return f", eta {elapsed_s / done * (total - done):.0f} s"
 
 
 class WorkerInputs:
@@ -247,8 +303,9 @@ class TaskRunner:
         for k, fut in enumerate(self.as_completed(futures), start=1):
             out = fut.result()
             slots[index[fut.key]] = out
+            elapsed = time.perf_counter() - t0
             report(
                 f"{label(out)} in {out[-1]:.1f} s; {k}/{len(tasks)} done, "
-                f"elapsed {time.perf_counter() - t0:.0f} s"
+                f"elapsed {elapsed:.0f} s{eta_text(k, len(tasks), elapsed)}"
             )
         return slots
