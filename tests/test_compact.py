@@ -112,9 +112,16 @@ def test_compact_store_rounds_only_the_named_series_and_stays_verifiable(tmp_pat
 def test_a_store_rounded_more_coarsely_before_is_refused(tmp_path):
     path = tmp_path / "adaptive.zarr"
     write_store(_adaptive(np.random.default_rng(4), n=50), path)
-    compact.compact_store(path, {"strehl": 8})
-    with pytest.raises(ValueError, match="rounded to 8 mantissa bits already"):
+    compact.compact_store(path, {"strehl": 12})
+    with pytest.raises(ValueError, match="rounded to 12 mantissa bits already"):
         compact.compact_store(path, {"strehl": 16})
+    # rounding further is allowed; the origin dtype stays on record
+    assert compact.compact_store(path, {"strehl": 8}) is True
+    out = open_store(path)
+    assert out["strehl"].attrs["rounded_mantissa_bits"] == 8
+    assert out["strehl"].attrs["rounded_from_dtype"] == "float64"
+    low = out["strehl"].values.view(np.uint32) & np.uint32((1 << 15) - 1)
+    assert not low.any()
     with pytest.raises(ValueError, match="only floating-point"):
         compact.compact_dataset(xr.Dataset({"n": ("i", np.arange(3))}), {"n": 8})
 

@@ -93,8 +93,9 @@ def round_mantissa(values: np.ndarray, bits: int) -> np.ndarray:
 def compact_dataset(ds: xr.Dataset, rounding: Mapping[str, int]) -> xr.Dataset:
     """``ds`` with the data variables of ``rounding`` rounded by :func:`round_mantissa`.
 
-    A variable already rounded to the same bits is left as it is; names not in ``ds``
-    are skipped. Each rounded variable is computed (in memory) and keeps the chunks it
+    A variable already rounded to the same bits is left as it is, one rounded to more
+    bits is rounded again (the error bound is then the sum of both roundings'); names not
+    in ``ds`` are skipped. Each rounded variable is computed (in memory) and keeps the chunks it
     had; the others are left as they are (lazy, if ``ds`` is).
 
     Raises
@@ -112,17 +113,20 @@ def compact_dataset(ds: xr.Dataset, rounding: Mapping[str, int]) -> xr.Dataset:
         if var.dtype.kind != "f":
             raise ValueError(f"{name!r}: only floating-point arrays are rounded, not {var.dtype}")
         before = var.attrs.get("rounded_mantissa_bits")
-        if before is not None:
-            if int(before) < int(bits):
-                raise ValueError(
-                    f"{name!r} was rounded to {before} mantissa bits already; it cannot be "
-                    f"brought back to {bits}"
-                )
+        if before is not None and int(before) < int(bits):
+            raise ValueError(
+                f"{name!r} was rounded to {before} mantissa bits already; it cannot be "
+                f"brought back to {bits}"
+            )
+        if before is not None and int(before) == int(bits):
             continue
         rounded = var.copy(data=round_mantissa(np.asarray(var.values), bits))
         if var.chunks is not None:
             rounded = rounded.chunk(dict(zip(var.dims, var.chunks, strict=True)))
-        rounded.attrs.update(rounded_mantissa_bits=int(bits), rounded_from_dtype=str(var.dtype))
+        rounded.attrs.update(
+            rounded_mantissa_bits=int(bits),
+            rounded_from_dtype=str(var.attrs.get("rounded_from_dtype", var.dtype)),
+        )
         out[name] = rounded
         done[name] = int(bits)
     if done:
@@ -152,7 +156,9 @@ def compact_store(path: str | os.PathLike, rounding: Mapping[str, int] | None = 
     ds = open_store(path)
     try:
         pending = [
-            n for n in rules if n in ds.data_vars and "rounded_mantissa_bits" not in ds[n].attrs
+            n
+            for n, bits in rules.items()
+            if n in ds.data_vars and ds[n].attrs.get("rounded_mantissa_bits") != int(bits)
         ]
         out = compact_dataset(ds, rules)  # raises on a store rounded too coarsely before
         if pending:
