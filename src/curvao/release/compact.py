@@ -11,7 +11,8 @@ and every summary value (final Strehl, gains, spreads), which the stage computed
 the full-precision series before they were rounded.
 
 With ``b`` bits kept the relative rounding error is at most ``2**-(b + 1)``: 7.6e-6 for
-the series (16 bits) and 1.2e-4 for the images (12 bits). The first is 70 times below
+the series (16 bits; float64 values add float32's own 6e-8) and 1.2e-4 for the images
+(12 bits, float32 already). The first is 70 times below
 the replay tolerance (:data:`curvao.release.replay.CROSS_MACHINE_RTOL`, 5e-4), which is
 itself far below the screen-to-screen scatter of the loops.
 
