@@ -104,7 +104,7 @@ def fft_floor_seconds(
 
 
 def eta_text(done: int, total: int, elapsed_s: float) -> str:
-    """``"eta N s"`` for the tasks left, at the mean rate so far ("" when all are done)."""
+    """``", eta N s"`` for the tasks left, at the mean rate so far ("" when all are done)."""
     if done <= 0 or done >= total:
         return ""
     return f", eta {elapsed_s / done * (total - done):.0f} s"

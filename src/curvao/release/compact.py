@@ -209,27 +209,24 @@ def compact_run(dest: str | os.PathLike) -> list[str]:
         f"{name}.zarr" for name in ROUNDING if (dest / f"{name}.zarr").exists()
         and compact_store(dest / f"{name}.zarr")
     ]  # fmt: skip
-    ledger_path = dest / "ledger.json"
-    if rewritten and ledger_path.exists():
-        ledger = json.loads(ledger_path.read_text())
+    from curvao.release.publish import LEDGER, _read_ledger, _write_ledger
+
+    if rewritten and (dest / LEDGER).exists():
+        ledger = _read_ledger(dest)
         for key in rewritten:
             if key in ledger:
                 ledger[key]["rounded_mantissa_bits"] = ROUNDING[key.removesuffix(".zarr")]
-        _replace_json(ledger_path, ledger, sort_keys=True)
+        _write_ledger(dest, ledger)
     manifest_path = dest / "manifest.json"
     if manifest_path.exists():
         manifest = json.loads(manifest_path.read_text())
         manifest["published_rounding"] = rounding_record(dest)
         sizes = run_bytes(dest)
         manifest["published_bytes"] = sizes["total"] - sizes["manifest.json"]
-        _replace_json(manifest_path, manifest)
+        tmp = manifest_path.with_name(f".{manifest_path.name}.tmp")
+        tmp.write_text(json.dumps(manifest, indent=1) + "\n")
+        tmp.replace(manifest_path)
     return rewritten
-
-
-def _replace_json(path: Path, value: dict, sort_keys: bool = False) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps(value, indent=1, sort_keys=sort_keys) + "\n")
-    tmp.replace(path)
 
 
 def main(argv: list[str] | None = None) -> int:

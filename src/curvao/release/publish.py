@@ -344,14 +344,13 @@ def run(
                 _git_commit(dest, f"published run: {Path(target).relative_to('results')}")
     _snakemake(workdir, configfile, ["all"], cores)
     archive(workdir, dest, final_targets(settings), kind="final")
-    compact_run(dest)
     figures = workdir / "results" / "figures"
     if figures.exists():
         (dest / "figures").mkdir(exist_ok=True)
         for png in figures.glob("*.png"):
             shutil.copy2(png, dest / "figures" / png.name)
     write_manifest(dest, settings, workdir, allow_modified)
-    compact_run(dest)  # records the rounding and the bytes in the manifest
+    compact_run(dest)  # rounds what "all" remade; records the rounding and bytes in the manifest
     if commit:
         _git_commit(dest, "published run: final stores, figures and manifest")
 
