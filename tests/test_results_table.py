@@ -76,3 +76,22 @@ def test_headline_numbers_from_the_stores(settings, tmp_path):
     table = markdown_table({"run": tmp_path, "again": tmp_path}).splitlines()
     assert table[0] == "| quantity | paper | run | again |"
     assert any(line.startswith("| k2 (Eq. 4)") and "0.68 +- 0.07" in line for line in table)
+
+
+def test_a_value_off_the_quantitys_seeing_names_the_grid_seeing(settings, tmp_path):
+    """0.8" midway between two grid seeing values: the lower is read, and named."""
+    fits = xr.Dataset(
+        {
+            "l0": (("realization", "seeing"), [[0.2, 0.6, 0.7], [0.3, 0.7, 0.8]]),
+            "strehl_optimum": (("realization", "seeing"), [[0.9, 0.5, 0.1], [0.92, 0.46, 0.1]]),
+            "k2": ((), 0.7),
+            "k2_uncertainty": ((), 0.02),
+            "k2_spread": ((), 0.05),
+        },
+        coords={"realization": [0, 1], "seeing": [0.2, 0.7714, 0.8286]},
+    )
+    write_store(fits.assign_attrs(provenance(settings, "fits")), tmp_path / "fits.zarr")
+    got = {h.key: h.curvao for h in headline_numbers(tmp_path)}
+    assert got["strehl_0.8_opt"] == '0.480 +- 0.028 (n = 2) at 0.77"'
+    assert got["l0_0.8"] == '0.65 +- 0.07 (n = 2) at 0.77"'
+    assert got["l0_0.2"] == "0.25 +- 0.07 (n = 2)"  # on the grid: no seeing named

@@ -10,7 +10,8 @@ several runs (e.g. the published paper-scale run and a quick run) side by side:
     python -m curvao.release.results_table published/paper results  # paper-scale, quick
 
 A quantity a run does not have (a defocus off its grid, a scenario it did not run) reads
-"-".
+"-". A value read at a grid seeing other than the quantity's (the paper-scale grid has
+0.77" and 0.83" either side of 0.8"; midway, the lower is taken) names that seeing.
 """
 
 from __future__ import annotations
@@ -83,9 +84,19 @@ def mean_spread(values, digits: int = 3) -> str:
 
 
 def _nearest(coord: xr.DataArray, value: float, tol: float) -> int | None:
+    """Index of the coordinate value nearest ``value`` within ``tol``; of two equally near
+    (``value`` midway between grid points), the lower one."""
     c = np.asarray(coord.values, dtype=float)
-    k = int(np.argmin(np.abs(c - value)))
+    d = np.round(np.abs(c - value), 9)
+    k = int(np.flatnonzero(d == d.min())[np.argmin(c[d == d.min()])])
     return k if abs(c[k] - value) <= tol else None
+
+
+def _at_seeing(text: str, seeing: float, wanted: float) -> str:
+    """``text`` with the grid seeing it was read at, when that is not ``wanted``."""
+    if text == "-" or abs(seeing - wanted) < 5e-3:
+        return text
+    return f'{text} at {seeing:.2f}"'
 
 
 def _sweep_numbers(sweep: xr.Dataset) -> dict[str, str]:
@@ -109,12 +120,19 @@ def _sweep_numbers(sweep: xr.Dataset) -> dict[str, str]:
 
 def _fits_numbers(fits: xr.Dataset) -> dict[str, str]:
     out = {}
+    seeing = np.asarray(fits["seeing"].values, dtype=float)
     for s in (0.2, 0.8, 1.4):
         i = _nearest(fits["seeing"], s, 0.03)
-        out[f"l0_{s}"] = "-" if i is None else mean_spread(fits["l0"].isel(seeing=i).values, 2)
+        out[f"l0_{s}"] = (
+            "-"
+            if i is None
+            else _at_seeing(mean_spread(fits["l0"].isel(seeing=i).values, 2), seeing[i], s)
+        )
     i = _nearest(fits["seeing"], 0.8, 0.03)
     out["strehl_0.8_opt"] = (
-        "-" if i is None else mean_spread(fits["strehl_optimum"].isel(seeing=i).values)
+        "-"
+        if i is None
+        else _at_seeing(mean_spread(fits["strehl_optimum"].isel(seeing=i).values), seeing[i], 0.8)
     )
     out["k2"] = _fit_text(fits, "k2")
     return out
