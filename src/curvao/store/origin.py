@@ -12,20 +12,53 @@ from __future__ import annotations
 
 import contextlib
 import functools
+import hashlib
 import platform
 import subprocess
 from pathlib import Path
 
-__all__ = ["cpu_model", "source_identity"]
+__all__ = ["cpu_model", "describe_cpuinfo", "source_identity"]
 
 
 def cpu_model() -> str:
-    """The CPU's model name (``/proc/cpuinfo``), or the platform's processor string."""
+    """The CPU as a string fine enough to tell two kinds of machine apart.
+
+    ``/proc/cpuinfo``'s model name, then its family, model and stepping and a short hash of
+    its feature flags, e.g. ``AMD EPYC (family 25, model 17, stepping 1, flags 3f9c20aa)``:
+    a virtual machine may report only a generic name, and two CPUs of one name with other
+    vector units (AVX2, AVX-512) make FFTW and OpenBLAS pick other kernels, which round
+    differently. Elsewhere, the platform's processor string.
+    """
     with contextlib.suppress(OSError):
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
+        described = describe_cpuinfo(Path("/proc/cpuinfo").read_text())
+        if described:
+            return described
     return platform.processor() or platform.machine() or "unknown"
+
+
+def describe_cpuinfo(text: str) -> str | None:
+    """:func:`cpu_model`'s string from the text of ``/proc/cpuinfo`` (its first processor);
+    ``None`` without a model name."""
+    fields: dict[str, str] = {}
+    for line in text.splitlines():
+        if not line.strip():
+            if fields:
+                break  # the first processor's block is enough
+            continue
+        key, sep, value = line.partition(":")
+        if sep:
+            fields.setdefault(key.strip(), value.strip())
+    name = fields.get("model name")
+    if not name:
+        return None
+    parts = []
+    for label, key in (("family", "cpu family"), ("model", "model"), ("stepping", "stepping")):
+        if key in fields:
+            parts.append(f"{label} {fields[key]}")
+    if "flags" in fields:
+        flags = " ".join(sorted(fields["flags"].split()))
+        parts.append("flags " + hashlib.sha1(flags.encode()).hexdigest()[:8])
+    return f"{name} ({', '.join(parts)})" if parts else name
 
 
 def _git(repo: Path, *args: str) -> str | None:
