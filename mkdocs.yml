@@ -7,6 +7,7 @@ site_dir: site
 strict: true
 exclude_docs: |
   gen_ref_pages.py
+  gen_published_figures.py
 
 validation:
   omitted_files: warn
@@ -47,6 +48,7 @@ plugins:
   - gen-files:
       scripts:
         - docs/gen_ref_pages.py
+        - docs/gen_published_figures.py
   - literate-nav:
       nav_file: SUMMARY.md
   - mkdocstrings:

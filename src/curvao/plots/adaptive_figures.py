@@ -241,7 +241,8 @@ def plot_scenario_figure(ds: xr.Dataset, figure: int) -> Figure:
     if "adjusted" not in modes or "held" not in modes:
         raise ValueError(f"adaptive store has modes {modes}, expected 'adjusted' and 'held'")
     rate = float(ds.attrs["rate_hz"])
-    fig = Figure(figsize=(10.0, 4.8), layout="constrained")
+    # the legend below has one column per run (each ~4.2 in wide at font size 9)
+    fig = Figure(figsize=(max(10.0, 4.2 * len(idx)), 4.8), layout="constrained")
     FigureCanvasAgg(fig)
     ax_s, ax_l = fig.subplots(1, 2)
     handles: list[Line2D] = []
