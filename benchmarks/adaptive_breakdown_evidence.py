@@ -31,7 +31,7 @@ the mirror's shape: they all leave out the same nearly unsensed mode.
 The system and bank are those of the run (``--system``, ``--bank``; default
 ``results/system.zarr`` and ``results/bank.zarr``, which
 ``snakemake -j2 results/bank.zarr --configfile published/paper/config.yaml`` builds in
-about ten minutes). One run of 14 steps takes 40-120 s on one core (AMD EPYC of
+about ten minutes). One run of 14 steps takes 35-120 s on one core (AMD EPYC of
 docs/performance.md).
 """
 
@@ -67,13 +67,17 @@ def _refilters(pairs: list[str]) -> dict[float, float]:
     return out
 
 
-def outside_range(volts: np.ndarray, cmat: np.ndarray) -> float:
-    """Fraction of ``volts`` (norm) outside the column space of ``cmat`` (volts x signals)."""
+def range_basis(cmat: np.ndarray) -> np.ndarray:
+    """Orthonormal basis of the column space of ``cmat`` (volts x signals)."""
     u, s, _ = np.linalg.svd(np.asarray(cmat, dtype=float), full_matrices=False)
-    u = u[:, s > s[0] * 1e-9]
+    return u[:, s > s[0] * 1e-9]
+
+
+def outside_range(volts: np.ndarray, basis: np.ndarray) -> float:
+    """Fraction of ``volts`` (norm) outside the span of ``basis`` (:func:`range_basis`)."""
     v = np.asarray(volts, dtype=float)
     norm = np.linalg.norm(v)
-    return float(np.linalg.norm(v - u @ (u.T @ v)) / norm) if norm > 0 else 0.0
+    return float(np.linalg.norm(v - basis @ (basis.T @ v)) / norm) if norm > 0 else 0.0
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -112,6 +116,20 @@ def main(argv: list[str] | None = None) -> int:
             )
     if args.held_defocus is not None and args.mode != "held":
         raise SystemExit("--held-defocus needs --mode held")
+    stored_realizations = [int(r) for r in adaptive["realization"].values]
+    missing = sorted(set(args.realizations) - set(stored_realizations))
+    if missing:
+        raise SystemExit(
+            f"--realizations {missing}: not in {args.run / 'adaptive.zarr'} "
+            f"(has {stored_realizations})"
+        )
+    if args.k3 not in ("pooled", "own"):
+        try:
+            fixed_k3 = float(args.k3)
+        except ValueError:
+            raise SystemExit(f"--k3 {args.k3!r}: expected pooled, own or a number") from None
+        if not np.isfinite(fixed_k3) or fixed_k3 <= 0:
+            raise SystemExit(f"--k3 {args.k3!r}: must be a positive finite number")
 
     ctx = section4_inputs(str(args.system), str(args.bank), settings)
     bank = open_store(args.bank)
@@ -134,18 +152,19 @@ def main(argv: list[str] | None = None) -> int:
         return kept["result"]
 
     section4.run_closed_loop = keeping
-    reference = ctx.make(1.0)[1]
+    reference = range_basis(ctx.make(1.0)[1])
     per = settings.adaptive.iterations_per_seeing
     modes = [str(m) for m in adaptive["mode"].values]
     for name in args.scenarios:
         c = stored_names.index(name)
         for r in args.realizations:
-            a = list(adaptive["realization"].values).index(r)
-            k3 = {"pooled": float(k3ds["k3"]), "own": None}.get(args.k3)
-            if args.k3 == "own":
+            a = stored_realizations.index(r)
+            if args.k3 == "pooled":
+                k3 = float(k3ds["k3"])
+            elif args.k3 == "own":
                 k3 = float(k3ds["k3_realization"].sel(realization=r))
-            elif k3 is None:
-                k3 = float(args.k3)
+            else:
+                k3 = fixed_k3
             initial = float(adaptive["initial_defocus"].values[a, c])
             if args.held_defocus is not None:
                 initial = args.held_defocus

@@ -87,8 +87,7 @@ def _nearest(coord: xr.DataArray, value: float, tol: float) -> int | None:
     """Index of the coordinate value nearest ``value`` within ``tol``; of two equally near
     (``value`` midway between grid points), the lower one."""
     c = np.asarray(coord.values, dtype=float)
-    d = np.round(np.abs(c - value), 9)
-    k = int(np.flatnonzero(d == d.min())[np.argmin(c[d == d.min()])])
+    k = int(np.lexsort((c, np.round(np.abs(c - value), 9)))[0])  # nearest, then lower
     return k if abs(c[k] - value) <= tol else None
 
 
@@ -121,19 +120,17 @@ def _sweep_numbers(sweep: xr.Dataset) -> dict[str, str]:
 def _fits_numbers(fits: xr.Dataset) -> dict[str, str]:
     out = {}
     seeing = np.asarray(fits["seeing"].values, dtype=float)
-    for s in (0.2, 0.8, 1.4):
-        i = _nearest(fits["seeing"], s, 0.03)
-        out[f"l0_{s}"] = (
-            "-"
-            if i is None
-            else _at_seeing(mean_spread(fits["l0"].isel(seeing=i).values, 2), seeing[i], s)
-        )
-    i = _nearest(fits["seeing"], 0.8, 0.03)
-    out["strehl_0.8_opt"] = (
-        "-"
-        if i is None
-        else _at_seeing(mean_spread(fits["strehl_optimum"].isel(seeing=i).values), seeing[i], 0.8)
-    )
+    at = {s: _nearest(fits["seeing"], s, 0.03) for s in (0.2, 0.8, 1.4)}
+
+    def read(name: str, s: float, digits: int = 3) -> str:
+        i = at[s]
+        if i is None:
+            return "-"
+        return _at_seeing(mean_spread(fits[name].isel(seeing=i).values, digits), seeing[i], s)
+
+    for s in at:
+        out[f"l0_{s}"] = read("l0", s, 2)
+    out["strehl_0.8_opt"] = read("strehl_optimum", 0.8)
     out["k2"] = _fit_text(fits, "k2")
     return out
 
