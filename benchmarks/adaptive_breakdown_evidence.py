@@ -5,7 +5,7 @@ Usage::
 
     python benchmarks/adaptive_breakdown_evidence.py RUN SCENARIO [SCENARIO ...]
         [--realizations 0 1 2 3] [--mode adjusted] [--k3 pooled|own|VALUE]
-        [--refilter DEFOCUS=THRESHOLD ...] [--held-defocus L] [--system S] [--bank B]
+        [--refilter DEFOCUS=CONDITION ...] [--held-defocus L] [--system S] [--bank B]
         [--config F ...]
 
 ``RUN`` is a run directory with ``fits.zarr``, ``k3.zarr`` and ``adaptive.zarr``
@@ -16,8 +16,8 @@ the options change:
 
 * ``--k3 own`` takes each realisation's own Eq. 5 fit (``k3_realization``) instead of the
   pooled ``k3`` the rule uses; a number takes that value;
-* ``--refilter 0.1=2e-3`` rebuilds the bank's command matrix at 0.1 m from its interaction
-  matrix with another singular-value threshold (``calibration.svd_threshold`` elsewhere);
+* ``--refilter 0.1=1000`` rebuilds the bank's command matrix at 0.1 m from its interaction
+  matrix with another condition-number cap (``calibration.max_condition`` elsewhere);
 * ``--held-defocus L`` (with ``--mode held``) holds the defocus at ``L`` m instead of the
   initial one.
 
@@ -56,14 +56,14 @@ def _refilters(pairs: list[str]) -> dict[float, float]:
     for pair in pairs:
         key, sep, value = pair.partition("=")
         try:
-            defocus, threshold = round(float(key), 9), float(value)
+            defocus, cap = round(float(key), 9), float(value)
         except ValueError:
             raise SystemExit(
-                f"--refilter {pair!r}: expected DEFOCUS=THRESHOLD, e.g. 0.1=2e-3"
+                f"--refilter {pair!r}: expected DEFOCUS=CONDITION, e.g. 0.1=1000"
             ) from None
-        if not sep or not 0 < threshold < 1:
-            raise SystemExit(f"--refilter {pair!r}: the threshold must lie in (0, 1)")
-        out[defocus] = threshold
+        if not sep or not cap > 1:
+            raise SystemExit(f"--refilter {pair!r}: the condition-number cap must be > 1")
+        out[defocus] = cap
     return out
 
 
@@ -87,7 +87,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--realizations", type=int, nargs="+", default=[0])
     p.add_argument("--mode", choices=("adjusted", "held"), default="adjusted")
     p.add_argument("--k3", default="pooled", help="pooled | own | a value")
-    p.add_argument("--refilter", nargs="*", default=[], metavar="DEFOCUS=THRESHOLD")
+    p.add_argument("--refilter", nargs="*", default=[], metavar="DEFOCUS=CONDITION")
     p.add_argument("--held-defocus", type=float, default=None)
     p.add_argument("--system", type=Path, default=REPO / "results" / "system.zarr")
     p.add_argument("--bank", type=Path, default=REPO / "results" / "bank.zarr")
@@ -134,11 +134,11 @@ def main(argv: list[str] | None = None) -> int:
     ctx = section4_inputs(str(args.system), str(args.bank), settings)
     bank = open_store(args.bank)
     matrices: dict[float, np.ndarray] = {}
-    for defocus, threshold in refilter.items():
+    for defocus, cap in refilter.items():
         imat = np.asarray(bank["interaction_matrix"].sel(defocus=defocus, method="nearest"))
-        cmat, _, kept = command_matrix(imat, threshold)
+        cmat, _, kept = command_matrix(imat, cap)
         matrices[defocus] = cmat.astype(np.asarray(ctx.make(defocus)[1]).dtype)
-        print(f"command matrix at {defocus} m rebuilt with threshold {threshold:g}: {kept} modes")
+        print(f"command matrix at {defocus} m rebuilt with condition cap {cap:g}: {kept} modes")
 
     def make(defocus):
         sensor, cmat = ctx.make(defocus)

@@ -54,7 +54,9 @@ loop:
 
 calibration:
   poke_rad: 0.1                # peak sensing-wavelength phase of a calibration push (push-pull)
-  svd_threshold: 1.0e-3        # singular values below this fraction of the largest are filtered
+  max_condition: 15.0          # condition-number cap of every command matrix: singular modes weaker than
+                               #   1/15 of the strongest are left out (YAO's mat.condition in its curvature
+                               #   examples; measured in docs/reproduction.md, "The reconstructor")
 
 bank:
   defocus_m: {start: 0.1, stop: 3.0, step: 0.1}  # Sec. 4: 30 command matrices, 0.1 .. 3.0 m
@@ -71,7 +73,7 @@ realizations:                  # independent realisations: each its own phase sc
                                #   of realisation 0's optimum (widened while their optimum is on the edge)
   longexposure: 16             # theta50 realisations (cheap; >= count, the fits use the first `count`)
   k3: 8                        # k3 loops (Sec. 4 screens; cheap)
-  adaptive: 4                  # Sec. 4 scenario runs (Figs. 3-6)
+  adaptive: 8                  # Sec. 4 scenario runs (Figs. 3-6) and the magnitude scan
 
 sweep:                         # Sec. 3: every (seeing, defocus, gain) is one closed loop of loop.iterations
   seeing_arcsec: {start: 0.2, stop: 1.4, num: 22}  # Sec. 3: 22 seeing values between 0.2" and 1.4" (at 0.5 um)
@@ -96,6 +98,9 @@ adaptive:                      # Sec. 4: the defocus adjusted during the loop (k
                                #   choice. Generated in this stage with rng([seed, 1]), separate from the
                                #   Sec. 3 screen (rng([seed, 0])); the loops start at column 0
   iterations_per_seeing: 1000  # Sec. 4: the screen is rescaled to the next seeing every 5 s = 1000 iterations
+  phase_variance: grid         # sigma_phi^2 of Eq. 5 (k3 and the controller): grid = the paper's, sum of phi^2
+                               #   over the 237 x 237 influence-function grid / 237^2, piston kept; pupil =
+                               #   variance over the pupil pixels, piston removed (curvao.control.defocus_control)
   controller:                  # Sec. 4: the in-loop defocus adjustment (curvao.control.defocus_control.DefocusController)
     start: 300                 # Sec. 4: first adjustment before iteration 300
     period: 4                  # Sec. 4: then every 4th iteration
@@ -164,4 +169,4 @@ magnitude_scan:                # Fig. 6 over more magnitudes (curvao.pipeline.ma
   magnitudes: [5.0, 9.0, 11.0, 13.0, 15.0, 16.0, 17.0, 18.0]  # our choice: the paper's 5 / 9 / 11 and on
                                #   to 10 star photons per sub-aperture and frame (per aperture, mag 18)
   zero_points: [m2, aperture]  # both readings of source.zero_point (Table 1 per m^2, YAO per aperture)
-                               #   16 run pairs x realizations.adaptive: 128 runs of 14000 iterations
+                               #   16 run pairs x realizations.adaptive: 256 runs of 14000 iterations

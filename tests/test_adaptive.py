@@ -11,6 +11,7 @@ from curvao.control.defocus_control import (
     mirror_phase,
     phase_variance,
     snap,
+    variance_form,
     windowed_mean,
 )
 from paper_system import paper_config, paper_system
@@ -30,6 +31,32 @@ def test_uniform_voltage_phase_variance_matches_the_paraboloid():
     m4 = (ro**4 + ro**2 * ri**2 + ri**4) / 3
     expected = (k * c / 2) ** 2 * (m4 - m2**2)
     assert var == pytest.approx(expected, rel=0.01)  # pixelised annulus: ~0.1 % measured
+
+
+def test_variance_forms_are_the_two_definitions_of_the_mirror_phase_variance():
+    """V^T Q V against the phase itself: "pupil" is np.var over the pupil pixels; "grid"
+    is the paper's sum of phi^2 over the M x M influence-function grid divided by M^2,
+    computed on the full grid (the influence functions are zero outside the pupil)."""
+    system = paper_system()
+    m = paper_config()["dm"]["influence_pixels"]
+    ppv = system.phase_per_volt()
+    volts = np.random.default_rng(3).normal(scale=2.0, size=system.n_act)
+    phase = mirror_phase(volts, ppv).astype(np.float64)
+    pupil_q = variance_form(ppv, "pupil", m * m)
+    grid_q = variance_form(ppv, "grid", m * m)
+    assert volts @ pupil_q @ volts == pytest.approx(float(phase_variance(phase)), rel=1e-9)
+    on_grid = np.zeros((m, m))
+    on_grid[system.pupil] = phase
+    assert volts @ grid_q @ volts == pytest.approx(np.sum(on_grid**2) / m**2, rel=1e-9)
+    # piston kept: a phase with a mean has a larger grid value than its pupil variance
+    # times the pupil's share of the grid
+    share = system.pupil.sum() / m**2
+    assert volts @ grid_q @ volts >= share * (volts @ pupil_q @ volts)
+    for q in (pupil_q, grid_q):
+        np.testing.assert_allclose(q, q.T, rtol=0, atol=1e-9 * np.abs(q).max())
+        assert np.linalg.eigvalsh(q).min() > -1e-9 * np.abs(q).max()
+    with pytest.raises(ValueError, match="grid, pupil"):
+        variance_form(ppv, "annulus", m * m)
 
 
 def test_windowed_mean_matches_a_direct_loop():

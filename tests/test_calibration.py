@@ -6,37 +6,33 @@ import numpy as np
 import pytest
 
 from curvao.control.bank import make_bank_entry
-from curvao.control.interaction import command_matrix, interaction_matrix, isolated_weak_mode
+from curvao.control.interaction import command_matrix, interaction_matrix
 from paper_system import paper_settings, paper_system
 
 
-def test_filtered_pseudo_inverse_drops_small_singular_values():
+def test_condition_cap_keeps_the_modes_within_the_cap_and_inverts_them():
     rng = np.random.default_rng(0)
     u, _ = np.linalg.qr(rng.normal(size=(12, 12)))
     v, _ = np.linalg.qr(rng.normal(size=(8, 8)))
     sv = np.array([10, 5, 3, 1, 0.5, 0.1, 1e-5, 1e-7])
     imat = u[:, :8] @ np.diag(sv) @ v.T
-    cmat, got, kept = command_matrix(imat, 1e-3)
+    cmat, got, kept = command_matrix(imat, 1000.0)
     np.testing.assert_allclose(got, sv, rtol=1e-6, atol=1e-12)
     assert kept == 6
     # on the kept modes the command matrix inverts; the filtered ones map to zero
     np.testing.assert_allclose(cmat @ imat @ v[:, :6], v[:, :6], atol=1e-10)
     np.testing.assert_allclose(cmat @ imat @ v[:, 6:], 0, atol=1e-8)
-
-
-def test_an_isolated_weak_kept_mode_is_reported_with_a_threshold_that_filters_it():
-    # PUEO at 0.15 m: the 19th mode at 0.24 % of the largest, the 18th at 34 %
-    sv = np.r_[np.linspace(1.0, 0.34, 18), 0.0024]
-    message = isolated_weak_mode(sv, 19)
-    assert message is not None and "mode 18" in message
-    low, high = (float(v) for v in message.split("between ")[1].split(" filters")[0].split(" and "))
-    assert low == pytest.approx(0.0024, rel=0.01) and high == pytest.approx(0.34, rel=0.01)
-    # a threshold in that interval filters exactly that mode
-    _, _, kept = command_matrix(np.diag(sv), np.sqrt(low * high))
-    assert kept == 18
-    assert isolated_weak_mode(sv, 18) is None  # filtered: nothing to report
-    assert isolated_weak_mode(np.r_[np.linspace(1.0, 0.34, 18), 0.05], 19) is None  # gap < 10
-    assert isolated_weak_mode(np.array([1.0]), 1) is None
+    # the cap is a condition number: the fifth mode has 10 / 0.5 = 20
+    assert command_matrix(imat, 20.5)[2] == 5
+    assert command_matrix(imat, 19.5)[2] == 4
+    # the command matrix's own singular values are the inverses of the kept ones, so its
+    # condition number is at most the cap
+    inv_sv = np.linalg.svd(command_matrix(imat, 15.0)[0], compute_uv=False)
+    inv_sv = inv_sv[inv_sv > 1e-12]
+    np.testing.assert_allclose(np.sort(inv_sv), np.sort(1 / sv[:4]), rtol=1e-9)
+    assert inv_sv.max() / inv_sv.min() <= 15.0
+    with pytest.raises(ValueError, match="max_condition"):
+        command_matrix(imat, 1.0)
 
 
 def test_push_pull_recovers_a_linear_sensor():
@@ -63,10 +59,18 @@ def test_command_matrix_inverts_at_bank_defocus(defocus):
     cmat = entry["command_matrix"].values
     kept = int(entry["modes_kept"])
     assert imat.shape == (80, 80) and np.all(np.isfinite(cmat))
-    # one mode (mostly piston inside the pupil, relative singular value 6e-5..7e-4)
-    # is filtered at every l; at l = 0.1 m diffraction also suppresses the highest
-    # azimuthal pair of the outer ring (3.4e-4), measured: 78 kept at 0.1 m, 79 above
-    assert kept >= 77
+    sv = entry["singular_values"].values
+    cap = settings.calibration.max_condition
+    assert float(entry["condition_number"]) == pytest.approx(sv[0] / sv[kept - 1])
+    assert float(entry["condition_number"]) <= cap < sv[0] / sv[kept]
+    # one mode (mostly piston inside the pupil, relative singular value 6e-5..7e-4) is
+    # left out at every l; from 0.2 m on the others lie within a condition number of 6,
+    # so the cap keeps 79. At 0.1 m the sensor's response to the high azimuthal orders
+    # falls off (the blur of the defocused image), and the cap leaves those out too.
+    if defocus >= 0.2:
+        assert kept == 79
+    else:
+        assert 40 < kept < 79
     proj = cmat @ imat
     # the product is the projector on the kept modes: idempotent, trace = kept
     assert np.trace(proj) == pytest.approx(kept, abs=1e-6)

@@ -302,8 +302,8 @@ def test_paper_size_influence_functions():
     rim = dmc["outer_radius"] * r_out
     ref = dmc["laplacian_per_volt"] * (r**2 - rim**2) / 4
     assert _rel_rms(ifs.sum(axis=0)[mask], ref[mask]) < 1e-10
-    # independence over the pupil: all 80 singular values well above the calibration's
-    # SVD filter threshold (measured condition number 255)
+    # independence over the pupil: the 80 influence functions are far from degenerate
+    # (measured condition number 255, against ~1e7 for float32 rounding)
     sv = np.linalg.svd(ifs[:, mask].T, compute_uv=False)
     assert np.linalg.matrix_rank(ifs[:, mask].T) == 80
-    assert sv[-1] / sv[0] > cfg["calibration"]["svd_threshold"]
+    assert sv[0] / sv[-1] < 1e3

@@ -16,11 +16,14 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pytest
 import xarray as xr
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
 
 from curvao import store
 from curvao.config import Settings, load_settings
 from curvao.plots.sweep_figures import (
     FIG2_FITS_VARIABLES,
+    clipped_edges,
     format_plus_minus,
     plot_fig2,
     save_figure,
@@ -202,7 +205,9 @@ def test_save_png_and_pdf(stores, tmp_path):
     assert pdf.read_bytes()[:5] == b"%PDF-"
     assert png.stat().st_size > 20_000 and pdf.stat().st_size > 5_000
     image = plt.imread(png)
-    assert image.shape[:2] == (round(4.6 * 150), 10 * 150)  # 150 dpi
+    rows, cols = image.shape[:2]  # 150 dpi, the figure's drawn area plus a 0.1 in margin
+    assert 0.8 * 4.6 * 150 < rows < 1.3 * 4.6 * 150 and 0.8 * 1500 < cols < 1.3 * 1500
+    assert clipped_edges(image) == []
     assert sorted(p.name for p in png.parent.iterdir()) == ["fig2.pdf", "fig2.png"]
     assert b"config abc" in png.read_bytes() and b"config abc" in pdf.read_bytes()
     save_figure(fig, tmp_path / "again.png", tmp_path / "again.pdf", metadata=meta)
@@ -284,3 +289,14 @@ def test_fig2_rule(stores, tmp_path):
     pdf = tmp_path / "results" / "figures" / "fig2.pdf"
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert pdf.read_bytes()[:5] == b"%PDF-"
+
+
+def test_clipped_edges_finds_a_cut_title(tmp_path):
+    fig = Figure(figsize=(3.0, 2.0))
+    FigureCanvasAgg(fig)
+    fig.subplots().plot([0, 1], [0, 1])
+    fig.suptitle("a title much wider than this small figure can hold, cut on both sides")
+    fig.savefig(tmp_path / "cut.png", dpi=50)
+    assert {"left", "right"} <= set(clipped_edges(plt.imread(tmp_path / "cut.png")))
+    save_figure(fig, tmp_path / "whole.png", tmp_path / "whole.pdf")
+    assert clipped_edges(plt.imread(tmp_path / "whole.png")) == []

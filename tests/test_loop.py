@@ -10,7 +10,7 @@ import pytest
 from curvao.control.bank import make_bank_entry
 from curvao.control.loop import run_closed_loop, run_closed_loops, strehl_on_axis, variance
 from curvao.optics.focal_plane import psf
-from curvao.pipeline.loop_runs import run_loop, run_loops
+from curvao.pipeline.loop_runs import run_loop, run_loops, turbulence_sequence
 from paper_system import paper_settings, paper_system
 
 
@@ -188,3 +188,28 @@ def test_early_stop_leaves_the_other_lockstep_loops_bit_identical():
 def test_variance_matches_numpy():
     x = (np.random.default_rng(0).normal(size=40000) * 3 + 50).astype(np.float32)
     assert variance(x) == pytest.approx(np.var(x.astype(np.float64)), rel=1e-5)
+
+
+def test_variance_form_records_the_quadratic_form_of_the_applied_voltages():
+    """With ``variance_form`` the loop records V_t^T Q V_t of the voltages applied at t
+    (kept in the history) instead of the pupil variance; the loop itself is unchanged."""
+    from curvao.control.defocus_control import variance_form
+
+    settings = paper_settings()
+    system = paper_system()
+    cm = make_bank_entry(system, settings, 0.6)["command_matrix"].values
+    ppv = system.phase_per_volt()
+    m2 = settings.dm.influence_pixels**2
+    for definition in ("pupil", "grid"):
+        q = variance_form(ppv, definition, m2)
+        res = run_closed_loop(
+            system.sensor(0.6), cm, ppv, turbulence_sequence(system, 0.8), gain=0.5,
+            iterations=40, voltage_limit=system.voltage_limit(), variance_form=q,
+        )  # fmt: skip
+        v = res.voltages.astype(np.float64)
+        np.testing.assert_allclose(
+            res.mirror_variance, np.einsum("ti,ij,tj->t", v, q, v), rtol=1e-5, atol=1e-9
+        )
+        if definition == "pupil":  # the variance of the mirror phase itself
+            direct = np.var(v @ ppv.astype(np.float64), axis=1)
+            np.testing.assert_allclose(res.mirror_variance, direct, rtol=1e-6, atol=1e-9)

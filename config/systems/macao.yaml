@@ -24,13 +24,6 @@ loop:
   rate_hz: 1000.0              # assumed (the paper's rate)
   iterations: 1000             # calibration study: 1 s per loop (first 50 discarded)
 
-calibration:
-  svd_threshold: 1.0e-2        # modes below 1 % of the largest singular value are filtered: the
-                               #   PUEO and MACAO banks have one mode the sensor hardly sees (at most 0.4 %
-                               #   of the largest at every bank defocus, the next >= 7 %); the default
-                               #   1e-3 keeps it at small defocus, and there its command gain makes
-                               #   the loop diverge on some screens (PUEO at 0.15 m, 0.9")
-
 # The optimum defocus scales as f^2 sqrt(N) / D (Eq. 3): D sqrt(N) = 63.5 m against the
 # paper's 70.7 m, about 0.76 m per arcsec of seeing.
 sweep:                         # calibration study: 6 x 12 x 5 loops per realisation

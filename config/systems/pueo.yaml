@@ -25,13 +25,6 @@ loop:
   rate_hz: 1000.0              # the sensor's 1 kHz sampling (reference above)
   iterations: 1000             # calibration study: 1 s per loop (first 50 discarded)
 
-calibration:
-  svd_threshold: 1.0e-2        # modes below 1 % of the largest singular value are filtered: the
-                               #   PUEO and MACAO banks have one mode the sensor hardly sees (at most 0.4 %
-                               #   of the largest at every bank defocus, the next >= 7 %); the default
-                               #   1e-3 keeps it at small defocus, and there its command gain makes
-                               #   the loop diverge on some screens (PUEO at 0.15 m, 0.9")
-
 # The optimum defocus scales as f^2 sqrt(N) / D (Eq. 3): with D sqrt(N) = 15.7 m against
 # the paper's 70.7 m it is 4.5 times shorter, about 0.19 m per arcsec of seeing.
 bank:

@@ -9,15 +9,14 @@ if __name__ == "__main__":
     from curvao import store
     from curvao.config import parse_defocus_label
     from curvao.control.bank import make_bank_entry
-    from curvao.control.interaction import isolated_weak_mode
 
     settings = rule_settings(smk)
     defocus_m = parse_defocus_label(smk.wildcards.defocus)
     system = store.open_store(smk.input.system).load()
     ds = make_bank_entry(system, settings, defocus_m)
-    weak = isolated_weak_mode(ds["singular_values"].values, int(ds["modes_kept"]))
-    if weak:
-        log.warning("defocus %.3f m: %s", defocus_m, weak)
     ds.attrs.update(store.provenance(settings, "calibration"))
     store.write_store(ds, smk.output[0])
-    log.info("defocus %.3f m: wrote %s", defocus_m, smk.output[0])
+    log.info(
+        "defocus %.3f m: %d modes kept, condition number %.1f; wrote %s",
+        defocus_m, int(ds["modes_kept"]), float(ds["condition_number"]), smk.output[0],
+    )

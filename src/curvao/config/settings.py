@@ -146,7 +146,7 @@ class CalibrationSettings:
     """``calibration``: the interaction matrix and its inversion."""
 
     poke_rad: float
-    svd_threshold: float
+    max_condition: float
 
 
 @_frozen
@@ -271,6 +271,7 @@ class AdaptiveSettings:
     rate_hz: float
     screen_pixels: tuple[int, int]
     iterations_per_seeing: int
+    phase_variance: str
     controller: ControllerSettings
     k3: K3Settings
     scenarios: tuple[ScenarioSettings, ...]
@@ -453,7 +454,7 @@ def parse_settings(
         ),
         calibration=CalibrationSettings(
             poke_rad=float(cfg["calibration"]["poke_rad"]),
-            svd_threshold=float(cfg["calibration"]["svd_threshold"]),
+            max_condition=float(cfg["calibration"]["max_condition"]),
         ),
         bank=BankSettings(defocus_m=_floats(stepped_values(cfg, "bank.defocus_m"))),
         imaging=ImagingSettings(
@@ -477,6 +478,7 @@ def parse_settings(
             rate_hz=float(ad["rate_hz"]),
             screen_pixels=(int(ad["screen_pixels"][0]), int(ad["screen_pixels"][1])),
             iterations_per_seeing=int(ad["iterations_per_seeing"]),
+            phase_variance=str(ad["phase_variance"]),
             controller=ControllerSettings(
                 start=int(ctl["start"]),
                 period=int(ctl["period"]),

@@ -29,15 +29,17 @@ def make_bank_entry(
     xarray.Dataset
         ``interaction_matrix`` (signal, actuator) [V^-1], ``command_matrix``
         (actuator, signal) [V], ``singular_values`` (mode) [V^-1],
-        ``modes_kept``, ``poke_voltage`` (actuator) [V], ``fresnel_grid`` [pixels],
+        ``modes_kept``, ``condition_number`` (of the inverted modes, at most
+        ``calibration.max_condition``), ``poke_voltage`` (actuator) [V], ``fresnel_grid`` [pixels],
         ``propagation_distance`` [m]; scalar coordinate ``defocus`` [m].
     """
     sys_ = system if isinstance(system, System) else System.from_dataset(system, settings)
     sensor = sys_.sensor(defocus_m)
     cal = settings.calibration
     imat, volts = interaction_matrix(sensor.signal, sys_.phase_per_volt(), cal.poke_rad)
-    cmat, sv, kept = command_matrix(imat, cal.svd_threshold)
+    cmat, sv, kept = command_matrix(imat, cal.max_condition)
     n_sub, n_act = imat.shape
+    condition = float(sv[0] / sv[kept - 1])
     return xr.Dataset(
         {
             "interaction_matrix": (
@@ -56,6 +58,14 @@ def make_bank_entry(
                 {"units": "V-1", "long_name": "singular values of the interaction matrix"},
             ),
             "modes_kept": ((), kept, {"units": "1", "long_name": "modes kept in the inverse"}),
+            "condition_number": (
+                (),
+                condition,
+                {
+                    "units": "1",
+                    "long_name": "largest over smallest singular value of the modes kept",
+                },
+            ),
             "poke_voltage": (
                 ("actuator",),
                 volts,
@@ -84,7 +94,7 @@ def make_bank_entry(
         },
         attrs={
             "title": "curvao command-matrix bank entry",
-            "svd_threshold": cal.svd_threshold,
+            "max_condition": cal.max_condition,
             "poke_rad": cal.poke_rad,
         },
     )

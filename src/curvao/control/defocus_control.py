@@ -38,6 +38,45 @@ def phase_variance(phase: np.ndarray) -> np.ndarray:
     return np.var(phase, axis=-1)
 
 
+#: Definitions of the mirror-phase variance sigma_phi^2 that Eq. 5 reads
+#: (``adaptive.phase_variance``, :func:`variance_form`).
+PHASE_VARIANCES = ("grid", "pupil")
+
+
+def variance_form(phase_per_volt: np.ndarray, definition: str, grid_points: int) -> np.ndarray:
+    """The mirror-phase variance as a quadratic form of the voltages, ``sigma^2 = V^T Q V``.
+
+    Parameters
+    ----------
+    phase_per_volt : ndarray, shape (n_act, n_pupil)
+        Mirror phase per volt on the pupil pixels, ``2 k I`` [rad V^-1]; zero elsewhere
+        on the influence functions' grid.
+    definition : {"grid", "pupil"}
+        ``"grid"``: the paper's Sec. 4 definition, the sum of ``phi^2`` over the ``M x M``
+        points of the influence functions' grid divided by ``M^2``, piston kept;
+        ``"pupil"``: the variance of ``phi`` over the pupil pixels, piston removed
+        (what :func:`phase_variance` gives of the phase).
+    grid_points : int
+        ``M^2``, the points of the influence functions' grid (``dm.influence_pixels``
+        squared).
+
+    Returns
+    -------
+    ndarray, shape (n_act, n_act)
+        ``Q`` [rad^2 V^-2], symmetric and positive semi-definite.
+    """
+    a = np.asarray(phase_per_volt, dtype=np.float64)
+    if definition == "grid":
+        return a @ a.T / float(grid_points)
+    if definition == "pupil":
+        n = a.shape[1]
+        total = a.sum(axis=1)
+        return a @ a.T / n - np.outer(total, total) / float(n) ** 2
+    raise ValueError(
+        f"phase variance definition {definition!r}: allowed are {', '.join(PHASE_VARIANCES)}"
+    )
+
+
 def windowed_mean(series: np.ndarray, window: int) -> np.ndarray:
     """Mean of the last ``window`` values at every ``t >= window``: ``mean(series[t-window:t])``.
 

@@ -43,17 +43,20 @@ def interaction_matrix(
     return imat, volts
 
 
-def command_matrix(imat: np.ndarray, threshold: float) -> tuple[np.ndarray, np.ndarray, int]:
-    """Filtered pseudo-inverse of the interaction matrix.
+def command_matrix(imat: np.ndarray, max_condition: float) -> tuple[np.ndarray, np.ndarray, int]:
+    """Pseudo-inverse of the interaction matrix with a condition-number cap.
 
-    Singular values below ``threshold`` times the largest are discarded.
+    The singular modes whose singular value lies within ``max_condition`` of the largest
+    are inverted; the others are left out, as YAO's ``mat.condition`` does. The inverse
+    then has condition number at most ``max_condition``, and no kept mode gets a command
+    gain more than ``max_condition`` times the strongest mode's.
 
     Parameters
     ----------
     imat : ndarray, shape (n_sub, n_act)
         Interaction matrix [V^-1].
-    threshold : float
-        Relative singular-value threshold, ``0 < threshold < 1``.
+    max_condition : float
+        Largest ratio ``s_max / s`` of a kept singular value ``s``, ``> 1``.
 
     Returns
     -------
@@ -64,52 +67,11 @@ def command_matrix(imat: np.ndarray, threshold: float) -> tuple[np.ndarray, np.n
     n_kept : int
         Number of modes kept.
     """
+    if not max_condition > 1:
+        raise ValueError(f"max_condition must be > 1, not {max_condition}")
     u, sv, vt = np.linalg.svd(imat, full_matrices=False)
-    keep = sv > threshold * sv[0]
+    keep = sv * max_condition >= sv[0]
     inv = np.zeros_like(sv)
     inv[keep] = 1.0 / sv[keep]
     cmat = (vt.T * inv) @ u.T
     return cmat, sv, int(keep.sum())
-
-
-#: A kept mode whose singular value lies this many times below the next kept one is
-#: reported by :func:`isolated_weak_mode` (the sensor hardly sees it).
-WEAK_MODE_GAP = 10.0
-
-
-def isolated_weak_mode(singular_values: np.ndarray, n_kept: int) -> str | None:
-    """Describe the weakest kept mode when it stands alone far below the others.
-
-    A curvature sensor and a bimorph mirror can leave one mode almost unsensed; kept in
-    the inverse, its command gain is ``s_max / s_weak`` times that of the strongest mode,
-    and it can make the loop diverge on some screens. This checks only the weakest kept
-    mode: it is reported when its singular value is more than :data:`WEAK_MODE_GAP` times
-    below the next kept one.
-
-    Parameters
-    ----------
-    singular_values : ndarray
-        Singular values, descending (:func:`command_matrix`).
-    n_kept : int
-        Modes kept.
-
-    Returns
-    -------
-    str or None
-        A sentence naming the mode, its singular value relative to the largest and a
-        threshold that would filter it (``calibration.svd_threshold``); ``None`` when there
-        is no such mode.
-    """
-    sv = np.asarray(singular_values, dtype=float)
-    if n_kept < 2 or sv[0] <= 0:
-        return None
-    weak, next_ = sv[n_kept - 1], sv[n_kept - 2]
-    if weak * WEAK_MODE_GAP >= next_:
-        return None
-    rel, rel_next = weak / sv[0], next_ / sv[0]
-    return (
-        f"mode {n_kept - 1} is kept at {rel:.2g} of the largest singular value, "
-        f"{next_ / weak:.0f} times below the next ({rel_next:.2g}): the sensor hardly sees it "
-        f"and its command gain is {1 / rel:.0f} times the strongest mode's; a "
-        f"calibration.svd_threshold between {rel:.2g} and {rel_next:.2g} filters it"
-    )

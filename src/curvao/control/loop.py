@@ -44,9 +44,9 @@ class LoopResult:
     turbulence_rms : ndarray, shape (iterations,)
         Piston-removed uncorrected phase rms [rad at the sensing wavelength].
     mirror_variance : ndarray, shape (iterations,)
-        Piston-removed spatial variance of the mirror phase ``2 k I V`` over the
-        pupil [rad^2 at the sensing wavelength]: the phase estimate from the
-        voltages (paper Sec. 4).
+        Variance of the mirror phase ``2 k I V`` [rad^2 at the sensing wavelength]:
+        the phase estimate from the voltages (paper Sec. 4), ``V^T Q V`` when the loop
+        is given a ``variance_form`` ``Q``, else piston-removed over the pupil.
     voltages : ndarray, shape (iterations, n_act) or None
         Voltages applied during each iteration [V].
     discard : int
@@ -153,6 +153,7 @@ def run_closed_loop(
     abort_ratio: float | None = None,
     abort_after: int = 10,
     clock: StageClock | None = None,
+    variance_form: np.ndarray | None = None,
 ) -> LoopResult:
     """Run one closed loop with an integrator.
 
@@ -201,6 +202,12 @@ def run_closed_loop(
     clock : StageClock, optional
         Books the loop's wall time stage by stage (:mod:`curvao.compute.lapclock`); the
         numbers are the same with and without it.
+    variance_form : ndarray, shape (n_act, n_act), optional
+        Records ``mirror_variance[t] = V_t^T Q V_t`` of the voltages ``V_t`` applied at
+        iteration ``t`` [rad^2], a definition of the mirror-phase variance as a quadratic
+        form (:func:`curvao.control.defocus_control.variance_form`), which the
+        ``controller`` then reads. ``None``: the piston-removed variance of the mirror
+        phase over the pupil pixels.
 
     Returns
     -------
@@ -225,6 +232,7 @@ def run_closed_loop(
         abort_ratio=abort_ratio,
         abort_after=abort_after,
         clock=clock,
+        variance_form=variance_form,
     )[0]
 
 
@@ -248,6 +256,7 @@ def run_closed_loops(
     abort_ratio: float | None = None,
     abort_after: int = 10,
     clock: StageClock | None = None,
+    variance_form: np.ndarray | None = None,
 ) -> list[LoopResult]:
     """Closed loops at several gains that see the same turbulence, run in lockstep.
 
@@ -288,6 +297,7 @@ def run_closed_loops(
         residual = np.empty(n_pix, dtype=np.float32)
         planes = np.empty((2, sensor.n_sub))
     cm = np.asarray(cmat, dtype=np.float64)
+    form = None if variance_form is None else np.asarray(variance_form, dtype=np.float64)
     volts = np.zeros((n_loop, n_act))
     pending = [deque(np.zeros(n_act) for _ in range(delay_frames)) for _ in range(n_loop)]
     strehl = np.empty((n_loop, iterations))
@@ -342,6 +352,8 @@ def run_closed_loops(
                 clock.lap("strehl")
                 if noise is not None:
                     planes = sensor.intensities(residual, clock=clock)
+            if form is not None:
+                mirror_var[k, t] = float(volts[k] @ form @ volts[k])
             if history is not None:
                 history[k, t] = volts[k]
             turb_rms[k, t] = turb_sd

@@ -142,7 +142,8 @@ def make_adaptive_dataset(
             run_dims,
             stack("mirror_variance"),
             "rad2",
-            "mirror phase (2 k I V) spatial variance at the sensing wavelength",
+            "mirror-phase (2 k I V) variance of Eq. 5 at the sensing wavelength "
+            "(definition: attribute phase_variance)",
         ),
         "residual_rms": _var(
             run_dims,
@@ -316,6 +317,7 @@ def make_adaptive_dataset(
             "k3_uncertainty": float(k3_uncertainty),
             "k3_spread": float(k3_spread),
             "k2": float(k2),
+            "phase_variance": settings.adaptive.phase_variance,
             "realizations": n_real,
             "rate_hz": rate,
             "iterations_per_seeing": per,

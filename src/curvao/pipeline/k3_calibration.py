@@ -273,7 +273,8 @@ def make_k3_dataset(
                 (*per_seeing, "iteration"),
                 var_series,
                 "rad2",
-                "mirror phase (2 k I V) spatial variance at the sensing wavelength",
+                "mirror-phase (2 k I V) variance of Eq. 5 at the sensing wavelength "
+                "(definition: attribute phase_variance)",
             ),
             "strehl": _var(
                 (*per_seeing, "iteration"),
@@ -390,6 +391,7 @@ def make_k3_dataset(
             "iterations": n_it,
             "start": start,
             "window": window,
+            "phase_variance": settings.adaptive.phase_variance,
             "rate_hz": settings.adaptive.rate_hz,
             "magnitude": settings.source.magnitude,
             "sensing_wavelength_m": lam_s,

@@ -39,6 +39,7 @@ import numpy as np
 
 from curvao.atmosphere import phase_screens
 from curvao.config.settings import Settings
+from curvao.control.defocus_control import variance_form
 from curvao.control.loop import LoopResult, run_closed_loop
 from curvao.pipeline.loop_runs import moving_window_phase
 from curvao.pipeline.realizations import stream_key
@@ -162,4 +163,16 @@ def _loop(
         voltage_limit=system.voltage_limit(),
         keep_voltages=False,
         controller=controller,
+        variance_form=eq5_variance_form(system),
+    )
+
+
+def eq5_variance_form(system: System) -> np.ndarray:
+    """``Q`` of the configured mirror-phase variance ``V^T Q V`` of Eq. 5 [rad^2 V^-2]
+    (``adaptive.phase_variance``, :func:`curvao.control.defocus_control.variance_form`)."""
+    settings = system.settings
+    return variance_form(
+        system.phase_per_volt(),
+        settings.adaptive.phase_variance,
+        settings.dm.influence_pixels**2,
     )

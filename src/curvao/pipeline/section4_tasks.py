@@ -214,7 +214,7 @@ def run_k3_stage(
         report(
             f"k3: WARNING {len(bad)} loop(s) diverged and are left out of the k3 fit: "
             + ", ".join(bad)
-            + " (see calibration.svd_threshold and docs/calibration.md)"
+            + " (see calibration.max_condition and docs/calibration.md)"
         )
     return ds
 

@@ -26,6 +26,7 @@ from matplotlib.lines import Line2D
 __all__ = [
     "FIG2_FITS_VARIABLES",
     "POLICY_STYLES",
+    "clipped_edges",
     "format_plus_minus",
     "plot_fig2",
     "save_figure",
@@ -293,6 +294,10 @@ def save_figure(
 ) -> None:
     """Write a figure as PNG (150 dpi) and PDF, each atomically (temporary file, rename).
 
+    The saved area is the figure's drawn contents with a 0.1 in margin (``bbox_inches=
+    "tight"``), so that a title or legend wider than the figure is never cut off: the
+    file may be larger than the figure's nominal size.
+
     Parameters
     ----------
     fig : matplotlib.figure.Figure
@@ -312,5 +317,39 @@ def save_figure(
         pdf_meta["Title"] = meta["Title"]
     if "Description" in meta:
         pdf_meta["Subject"] = meta["Description"]
-    _atomic_savefig(fig, Path(png_path), "png", dpi=150, metadata=png_meta)
-    _atomic_savefig(fig, Path(pdf_path), "pdf", metadata=pdf_meta)
+    tight = {"bbox_inches": "tight", "pad_inches": 0.1}
+    _atomic_savefig(fig, Path(png_path), "png", dpi=150, metadata=png_meta, **tight)
+    _atomic_savefig(fig, Path(pdf_path), "pdf", metadata=pdf_meta, **tight)
+
+
+def clipped_edges(image: np.ndarray, margin: int = 2) -> list[str]:
+    """Sides of a rendered figure where something is drawn right at the edge.
+
+    A title, legend or label cut off by the canvas leaves ink in the outermost pixels;
+    a figure written by :func:`save_figure` has a blank margin on every side.
+
+    Parameters
+    ----------
+    image : ndarray, shape (rows, columns, channels)
+        The image, e.g. ``matplotlib.image.imread`` of a PNG (values in 0..1 or 0..255).
+    margin : int
+        Width of the border checked on each side [pixels].
+
+    Returns
+    -------
+    list of str
+        The sides (``"top"``, ``"bottom"``, ``"left"``, ``"right"``) whose border holds
+        a pixel that differs from the image's top-left corner (the background).
+    """
+    img = np.asarray(image, dtype=float)
+    if img.ndim == 2:
+        img = img[..., None]
+    background = img[0, 0]
+    ink = np.any(np.abs(img - background) > 1e-3 * max(float(img.max()), 1.0), axis=-1)
+    borders = {
+        "top": ink[:margin, :],
+        "bottom": ink[-margin:, :],
+        "left": ink[:, :margin],
+        "right": ink[:, -margin:],
+    }
+    return [side for side, border in borders.items() if border.any()]
