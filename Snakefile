@@ -19,7 +19,7 @@ from curvao.config import (
     ConfigError,
     defocus_label,
     parse_settings,
-    validate_config,
+    workflow_config,
 )
 from curvao.workflow.snakehooks import on_start, store_warnings
 from curvao.system import fresnel_grids
@@ -28,11 +28,20 @@ from curvao.system import fresnel_grids
 configfile: str(Path(workflow.basedir) / "config" / "config.yaml")
 
 
-# Stop before the DAG is built (no job runs) if the merged configuration is invalid.
+# The configuration as curvao reads it: config/config.yaml, every --configfile (duplicate
+# keys refused, which Snakemake's loader would silently merge) and the --config values with
+# their YAML types; validated, and the run stopped before the DAG is built (no job runs) if
+# it is invalid. Snakemake's own reading is replaced by it, so every rule sees the same.
 try:
-    validate_config(config)
+    _curvao_config = workflow_config(
+        Path(workflow.basedir) / "config" / "config.yaml",
+        list(workflow.overwrite_configfiles),
+        workflow.config_settings.overwrite_config,
+    )
 except ConfigError as err:
     raise WorkflowError(f"invalid curvao configuration: {err}") from None
+config.clear()
+config.update(_curvao_config)
 
 # The validated configuration, parsed once, for the library functions called here and in
 # the rules (the rule scripts parse their own, curvao.workflow.rulescript.rule_settings).

@@ -19,11 +19,14 @@ Usage::
 
     python benchmarks/reconstructor_scan.py OUT.json [--iterations 1000]
         [--realizations 0 1] [--defocus 0.1 0.2 0.6] [--seeing 0.2 0.8 1.4]
-        [--gains 0.3 0.5 0.7 1.0] [--regularisations cond:5 cond:15 ...] [--figure F.png]
+        [--gains 0.3 0.5 0.7 1.0] [--regularisations cond:5 cond:15 ...]
+    python benchmarks/reconstructor_scan.py OUT.json --report FIGURE.png
 
 Results are appended to ``OUT.json`` (one JSON object per line) as each loop batch
 finishes; a rerun skips what is there, so the scan resumes after an interruption.
-Two distinct regularisations that keep the same matrix (e.g. every cap above the
+``--report`` runs nothing: it prints the Markdown table of the best-gain Strehl (mean +-
+sd over the realisations) and the modes kept, and draws the figure. Two distinct
+regularisations that keep the same matrix (e.g. every cap above the
 condition number of all modes) are run once and reported for both.
 """
 
@@ -32,6 +35,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import tempfile
 import time
 from pathlib import Path
 
@@ -68,6 +72,70 @@ def regularised_inverse(imat: np.ndarray, reg: str) -> tuple[np.ndarray, int]:
     raise SystemExit(f"unknown regularisation {reg!r}: use cond:C or tikhonov:A")
 
 
+def _label(reg: str) -> str:
+    kind, _, value = reg.partition(":")
+    return f"cap {float(value):g}" if kind == "cond" else f"Tikhonov {float(value):g}"
+
+
+def report(rows: list[dict], figure: Path) -> str:
+    """Markdown table of the scan and its figure (Strehl against the regularisation)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    from curvao.plots.sweep_figures import save_figure
+
+    regs = list(dict.fromkeys(r["reg"] for r in rows))
+    regs.sort(key=lambda g: (g.partition(":")[0] != "cond", float(g.partition(":")[2])))
+    defocus = sorted({r["defocus"] for r in rows})
+    seeing = sorted({r["seeing"] for r in rows})
+    best: dict[tuple, list[float]] = {}
+    kept: dict[tuple, int] = {}
+    for r in rows:
+        best.setdefault((r["defocus"], r["seeing"], r["reg"]), []).append(max(r["strehl"]))
+        kept[(r["defocus"], r["reg"])] = r["modes_kept"]
+    n_real = sorted({r["realization"] for r in rows})
+
+    def cell(key):
+        v = best.get(key)
+        if not v:
+            return "-"
+        return f"{np.mean(v):.3f} +- {np.std(v, ddof=1):.3f}" if len(v) > 1 else f"{v[0]:.3f}"
+
+    head = '| l [m] | seeing ["] | ' + " | ".join(_label(g) for g in regs) + " |"
+    lines = [head, "| --- | --- | " + " | ".join("---" for _ in regs) + " |"]
+    for l_m in defocus:
+        modes = " | ".join(str(kept.get((l_m, g), "-")) for g in regs)
+        lines.append(f"| {l_m:g} | modes kept | {modes} |")
+        for th in seeing:
+            lines.append(
+                f"| {l_m:g} | {th:g} | " + " | ".join(cell((l_m, th, g)) for g in regs) + " |"
+            )
+    fig = Figure(figsize=(4.0 * len(defocus), 3.6), layout="constrained")
+    FigureCanvasAgg(fig)
+    axes = np.atleast_1d(fig.subplots(1, len(defocus), sharey=True))
+    x = np.arange(len(regs))
+    for ax, l_m in zip(axes, defocus, strict=True):
+        for th in seeing:
+            vals = [best.get((l_m, th, g), [np.nan]) for g in regs]
+            mean = np.array([np.mean(v) for v in vals])
+            sd = np.array([np.std(v, ddof=1) if len(v) > 1 else 0.0 for v in vals])
+            ax.errorbar(x, mean, yerr=sd, marker="o", capsize=3, label=f'{th:g}"')
+        ax.set_xticks(x, [_label(g) for g in regs], rotation=45, ha="right", fontsize=8)
+        ax.set_title(f"l = {l_m:g} m", fontsize=10)
+        ax.set_ylim(0.0, 1.0)
+        ax.grid(True, alpha=0.3)
+    axes[0].set_ylabel("Strehl at 1.65 um, best gain")
+    axes[-1].legend(title="seeing at 0.5 um", fontsize=8)
+    fig.suptitle(
+        "Closed-loop Strehl against the reconstructor's regularisation "
+        f"(mean +- sd over realisations {', '.join(map(str, n_real))})",
+        fontsize=10,
+    )
+    with tempfile.TemporaryDirectory() as tmp:  # the PNG only
+        save_figure(fig, figure, Path(tmp) / "scan.pdf")
+    return "\n".join(lines)
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("out", type=Path)
@@ -78,7 +146,14 @@ def main() -> None:
     p.add_argument("--gains", type=float, nargs="+", default=[0.3, 0.5, 0.7, 1.0])
     p.add_argument("--regularisations", nargs="+", default=list(DEFAULT_REGS))
     p.add_argument("--config", nargs="*", default=["config/config.yaml"])
+    p.add_argument("--report", type=Path, default=None, metavar="FIGURE.png")
     args = p.parse_args()
+    if args.report is not None:
+        if not args.out.exists():
+            p.error(f"{args.out}: no scan results to report")
+        rows = [json.loads(line) for line in args.out.read_text().splitlines() if line]
+        print(report(rows, args.report))
+        return
     for reg in args.regularisations:
         kind, _, value = reg.partition(":")
         if kind not in ("cond", "tikhonov"):

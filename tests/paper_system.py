@@ -41,3 +41,16 @@ def write_system_and_bank(cfg: Mapping | Settings, root: Path) -> System:
     from curvao.control.bank import write_system_and_bank as write
 
     return write(as_settings(cfg), root)
+
+
+@lru_cache(maxsize=8)
+def _paper_bank_entry(defocus_m: float):
+    from curvao.control.bank import make_bank_entry
+
+    return make_bank_entry(paper_system(), paper_settings(), defocus_m)
+
+
+def paper_bank_entry(defocus_m: float):
+    """The default configuration's bank entry at ``defocus_m`` (calibrated once per
+    process; each call returns a copy)."""
+    return _paper_bank_entry(float(defocus_m)).copy(deep=True)

@@ -512,3 +512,52 @@ def test_delay_must_be_below_the_kept_iterations(paper):
 def test_sec4_cross_key_limits(small, update, key):
     message = _refusal(_with(small, update))
     assert key in message, message
+
+
+# ---------------------------------------------------------------------------------------
+# One reader of the configuration: Snakemake's run reads it as curvao does
+# ---------------------------------------------------------------------------------------
+
+
+def _dry_run(tmp_path, *args):
+    cmd = [
+        sys.executable, "-m", "snakemake", "-n", "--snakefile", str(REPO / "Snakefile"),
+        "--directory", str(tmp_path), *args,
+    ]  # fmt: skip
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=180, check=False)
+    return proc.returncode, proc.stdout + proc.stderr
+
+
+def test_snakemake_refuses_a_section_written_twice_in_one_configfile(tmp_path):
+    """Snakemake's loader keeps the last of two ``loop:`` sections (the iterations of the
+    first were lost); the run refuses the file, naming it, the key and the line."""
+    twice = tmp_path / "twice.yaml"
+    twice.write_text("loop:\n  iterations: 40\nseed: 3\nloop:\n  gain: 0.3\n")
+    code, out = _dry_run(tmp_path, "--configfile", str(TEST), str(twice))
+    assert code != 0, out
+    assert str(twice) in out and "duplicate key 'loop'" in out and "line 4" in out, out
+    assert "Building DAG" not in out
+
+
+def test_snakemake_config_values_have_their_yaml_types(tmp_path):
+    """``--config loop={iterations: 40}``: Snakemake hands the nested 40 over as a string,
+    which validation refused as not an integer; it now counts as 40, and a bad value is
+    refused naming its key."""
+    code, out = _dry_run(tmp_path, "--configfile", str(TEST), "--config", "loop={iterations: 40}")
+    assert code == 0, out
+    code, out = _dry_run(tmp_path, "--configfile", str(TEST), "--config", "loop={iterations: -4}")
+    assert code != 0 and "'loop.iterations': -4 is not allowed" in out, out
+
+
+def test_command_line_values_are_read_as_yaml_scalars():
+    from curvao.config import command_line_values
+
+    got = command_line_values(
+        {"seed": 7, "loop": {"iterations": "40", "gain": "0.3"},
+         "source": {"zero_point": "1.0e+13"}, "atmosphere": {"screen_file": "null"},
+         "name": "a: b", "steps": ["0.2", "x"]}
+    )  # fmt: skip
+    assert got == {
+        "seed": 7, "loop": {"iterations": 40, "gain": 0.3}, "source": {"zero_point": 1.0e13},
+        "atmosphere": {"screen_file": None}, "name": "a: b", "steps": [0.2, "x"],
+    }  # fmt: skip

@@ -9,9 +9,8 @@ import pytest
 
 from curvao import bench
 from curvao.compute.fft import FFTProbe
-from curvao.control.bank import make_bank_entry
 from curvao.pipeline.loop_runs import run_loop, run_loops
-from paper_system import paper_settings, paper_system
+from paper_system import paper_bank_entry, paper_system
 
 
 def test_bench_loop_keys_and_baseline_agreement(tmp_path, capsys):
@@ -70,7 +69,7 @@ def test_fft_probe_leaves_the_loops_numbers_unchanged():
     """Bursts of FFT timing between iterations (photon noise, compiled path, one loop and
     a lockstep pair) leave every Strehl and rms value bit for bit as without them."""
     system = paper_system()
-    cm = make_bank_entry(system, paper_settings(), 0.6)["command_matrix"].values
+    cm = paper_bank_entry(0.6)["command_matrix"].values
     sensor = system.sensor(0.6)
     kw = dict(iterations=30, sensor=sensor)
     plain = run_loop(system, cm, 0.8, 0.6, 0.5, **kw)

@@ -5,9 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from curvao.control.bank import make_bank_entry
 from curvao.control.interaction import command_matrix, interaction_matrix
-from paper_system import paper_settings, paper_system
+from paper_system import paper_bank_entry, paper_settings, paper_system
 
 
 def test_condition_cap_keeps_the_modes_within_the_cap_and_inverts_them():
@@ -54,7 +53,7 @@ def test_command_matrix_inverts_at_bank_defocus(defocus):
     """The paper's system is calibratable across the bank: CM IM = projector on kept modes."""
     settings = paper_settings()
     assert np.any(np.isclose(settings.bank.defocus_values(), defocus))
-    entry = make_bank_entry(paper_system(), settings, defocus)
+    entry = paper_bank_entry(defocus)
     imat = entry["interaction_matrix"].values
     cmat = entry["command_matrix"].values
     kept = int(entry["modes_kept"])

@@ -7,11 +7,10 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from curvao.control.bank import make_bank_entry
 from curvao.control.loop import run_closed_loop, run_closed_loops, strehl_on_axis, variance
 from curvao.optics.focal_plane import psf
 from curvao.pipeline.loop_runs import run_loop, run_loops, turbulence_sequence
-from paper_system import paper_settings, paper_system
+from paper_system import paper_bank_entry, paper_settings, paper_system
 
 
 class LinearSensor(SimpleNamespace):
@@ -97,9 +96,8 @@ def test_on_axis_strehl_equals_psf_peak_ratio():
 
 def test_paper_loop_converges_at_good_seeing():
     """0.2" seeing, l = 0.2 m, g = 0.5: the loop closes and the Strehl at 1.65 um is high."""
-    settings = paper_settings()
     system = paper_system()
-    entry = make_bank_entry(system, settings, 0.2)
+    entry = paper_bank_entry(0.2)
     res = run_loop(system, entry["command_matrix"].values, 0.2, 0.2, 0.5, iterations=300)
     # uncorrected: ~8.7 rad rms at 0.7 um (D/r0 ~ 10); corrected below 1 rad
     assert res.turbulence_rms[-50:].mean() > 5.0
@@ -155,9 +153,8 @@ def test_lockstep_loops_equal_separate_loops():
 
 def test_lockstep_paper_loops_match_single_loops():
     """The sweep's lockstep run against run_loop, with photon noise, on the paper's system."""
-    settings = paper_settings()
     system = paper_system()
-    cm = make_bank_entry(system, settings, 0.6)["command_matrix"].values
+    cm = paper_bank_entry(0.6)["command_matrix"].values
     gains = [0.3, 0.6]
     together = run_loops(system, cm, 0.8, 0.6, gains, iterations=120)
     for g, res in zip(gains, together, strict=True):
@@ -170,9 +167,8 @@ def test_early_stop_leaves_the_other_lockstep_loops_bit_identical():
     """Paper's system, compiled path, photon noise. With a strict stop (residual above
     0.4x the open-loop rms for 10 iterations) the gain-2 loop (residual ~0.45x) stops
     early; the loops that stay give exactly the numbers of a run without early stops."""
-    settings = paper_settings()
     system = paper_system()
-    cm = make_bank_entry(system, settings, 0.6)["command_matrix"].values
+    cm = paper_bank_entry(0.6)["command_matrix"].values
     gains = [0.6, 2.0, 0.8, 1.0, 0.7]  # 5 loops: the mirror GEMM is padded to 8 rows
     free = run_loops(system, cm, 0.8, 0.6, gains, iterations=60)
     stop = run_loops(system, cm, 0.8, 0.6, gains, iterations=60, abort_ratio=0.4)
@@ -197,7 +193,7 @@ def test_variance_form_records_the_quadratic_form_of_the_applied_voltages():
 
     settings = paper_settings()
     system = paper_system()
-    cm = make_bank_entry(system, settings, 0.6)["command_matrix"].values
+    cm = paper_bank_entry(0.6)["command_matrix"].values
     ppv = system.phase_per_volt()
     m2 = settings.dm.influence_pixels**2
     for definition in ("pupil", "grid"):

@@ -9,9 +9,8 @@ import pytest
 
 from curvao.compute import lapclock
 from curvao.compute.lapclock import STAGES, StageClock
-from curvao.control.bank import make_bank_entry
 from curvao.pipeline.loop_runs import run_loop, run_loops
-from paper_system import paper_settings, paper_system
+from paper_system import paper_bank_entry, paper_system
 
 SENSOR_STAGES = {"field", "fft_forward", "split", "fft_inverse", "collect"}
 
@@ -41,7 +40,7 @@ def test_stage_clock_books_every_stage_and_leaves_the_numbers_unchanged():
     """Compiled path with photon noise, one loop and a lockstep pair: the same bits with
     and without the clock; every stage booked, and no more than the loop's wall time."""
     system = paper_system()
-    cm = make_bank_entry(system, paper_settings(), 0.6)["command_matrix"].values
+    cm = paper_bank_entry(0.6)["command_matrix"].values
     sensor = system.sensor(0.6)
     kw = dict(iterations=30, sensor=sensor)
     plain = run_loop(system, cm, 0.8, 0.6, 0.5, **kw)

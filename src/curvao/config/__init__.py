@@ -10,7 +10,13 @@ from curvao.config.axes import (
     sweep_axes,
 )
 from curvao.config.hashing import STAGE_SECTIONS, config_hash, stage_hash
-from curvao.config.loading import DEFAULT_CONFIG, load_config, load_settings
+from curvao.config.loading import (
+    DEFAULT_CONFIG,
+    command_line_values,
+    load_config,
+    load_settings,
+    workflow_config,
+)
 from curvao.config.messages import ConfigError
 from curvao.config.section4_checks import check_adaptive_config, required_screen_columns
 from curvao.config.settings import Settings, parse_settings
@@ -23,6 +29,7 @@ __all__ = [
     "ConfigError",
     "Settings",
     "check_adaptive_config",
+    "command_line_values",
     "config_hash",
     "defocus_label",
     "defocus_values",
@@ -36,4 +43,5 @@ __all__ = [
     "stepped_values",
     "sweep_axes",
     "validate_config",
+    "workflow_config",
 ]

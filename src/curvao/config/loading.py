@@ -16,8 +16,10 @@ from curvao.config.validate import validate_config
 
 __all__ = [
     "DEFAULT_CONFIG",
+    "command_line_values",
     "load_config",
     "load_settings",
+    "workflow_config",
 ]
 
 DEFAULT_CONFIG = Path("config") / "config.yaml"
@@ -122,3 +124,53 @@ def load_config(*paths: str | Path, overrides: Mapping | None = None) -> dict:
 def load_settings(*paths: str | Path, overrides: Mapping | None = None) -> Settings:
     """:func:`load_config`, parsed into :class:`curvao.config.settings.Settings`."""
     return parse_settings(load_config(*paths, overrides=overrides), validate=False)
+
+
+def command_line_values(values: Mapping) -> dict:
+    """Snakemake's ``--config`` values with the types a config file would give them.
+
+    Snakemake reads ``--config key=value`` itself: a top-level value becomes an int, a
+    float, a bool or a string, but the scalars inside a mapping (``loop={iterations:
+    10}``) all stay strings. Each string is read again as a YAML scalar, as in a file
+    (``"10"`` -> 10, ``"1.0e+13"`` -> 1e13, ``"null"`` -> None); anything that does not
+    read as one scalar stays the string it was.
+    """
+
+    def typed(value):
+        if isinstance(value, Mapping):
+            return {key: typed(sub) for key, sub in value.items()}
+        if isinstance(value, list):
+            return [typed(sub) for sub in value]
+        if isinstance(value, str):
+            try:
+                parsed = yaml.safe_load(value)
+            except yaml.YAMLError:
+                return value
+            return parsed if not isinstance(parsed, dict | list) else value
+        return value
+
+    if not isinstance(values, Mapping):
+        raise ConfigError(f"--config values must be key=value pairs, got {values!r}")
+    return typed(values)
+
+
+def workflow_config(
+    default: str | Path, configfiles: list[str | Path], command_line: Mapping | None
+) -> dict:
+    """The configuration of a Snakemake run, read by curvao's loader rather than Snakemake's.
+
+    ``default`` (the workflow's ``config/config.yaml``), then every ``--configfile`` in
+    order, each read with duplicate keys refused (Snakemake's own loader keeps the last
+    of two sections of the same name), then the ``--config`` values
+    (:func:`command_line_values`); validated as :func:`load_config` does.
+
+    Raises
+    ------
+    ConfigError
+        Naming the file (and line) or the key, as :func:`load_config`.
+    """
+    return load_config(
+        default,
+        *configfiles,
+        overrides=command_line_values(command_line) if command_line else None,
+    )
