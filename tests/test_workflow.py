@@ -234,3 +234,15 @@ def test_invalid_config_fails_before_any_job(tmp_path):
     assert "loop.not_a_real_key" in output, _report(proc)
     assert not (tmp_path / "results").exists()
     assert "Building DAG" not in output
+
+
+def test_every_store_output_is_kept_while_its_job_runs():
+    """A directory output without ``update()`` is deleted by Snakemake before its job runs,
+    so a forced rerun that fails loses the finished store (docs/integrity.md); every
+    store output of every rule file is flagged."""
+    bare = []
+    for smk in sorted((REPO / "workflow" / "rules").glob("*.smk")):
+        for number, line in enumerate(smk.read_text().splitlines(), start=1):
+            if "directory(" in line and "update(directory(" not in line:
+                bare.append(f"{smk.name}:{number}: {line.strip()}")
+    assert not bare, "store outputs without update(): " + "; ".join(bare)

@@ -97,7 +97,7 @@ rule magnitude_scan:
         k3="results/k3.zarr",
         seeing_files=adaptive_seeing_files,
     output:
-        directory("results/magnitude_scan.zarr"),
+        update(directory("results/magnitude_scan.zarr")),
     params:
         config_hash=HASH["magnitude_scan"],
     log:
