@@ -125,7 +125,8 @@ def report(rows: list[dict], figure: Path) -> str:
         ax.set_ylim(0.0, 1.0)
         ax.grid(True, alpha=0.3)
     axes[0].set_ylabel("Strehl at 1.65 um, best gain")
-    axes[-1].legend(title="seeing at 0.5 um", fontsize=8)
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, title="seeing at 0.5 um", loc="outside right center", fontsize=8)
     fig.suptitle(
         "Closed-loop Strehl against the reconstructor's regularisation "
         f"(mean +- sd over realisations {', '.join(map(str, n_real))})",
