@@ -131,11 +131,23 @@ def main(argv: list[str] | None = None) -> int:
         if not np.isfinite(fixed_k3) or fixed_k3 <= 0:
             raise SystemExit(f"--k3 {args.k3!r}: must be a positive finite number")
 
-    ctx = section4_inputs(str(args.system), str(args.bank), settings)
     bank = open_store(args.bank)
+    have = np.round(np.asarray(bank["defocus"].values, dtype=float), 9)
+    want = np.round(np.asarray(settings.bank.defocus_values(), dtype=float), 9)
+    if have.shape != want.shape or not np.array_equal(have, want):
+        raise SystemExit(
+            f"{args.bank}: its defocus values ({have.min():g}-{have.max():g} m, {have.size}) are "
+            f"not the run's bank ({want.min():g}-{want.max():g} m, {want.size}); rebuild it with "
+            f"snakemake -j2 results/bank.zarr --configfile {args.run / 'config.yaml'}"
+        )
+    for defocus in refilter:
+        if not np.any(np.isclose(have, defocus)):
+            raise SystemExit(f"--refilter {defocus:g}: not a defocus of {args.bank}")
+    ctx = section4_inputs(str(args.system), str(args.bank), settings)
     matrices: dict[float, np.ndarray] = {}
     for defocus, cap in refilter.items():
         imat = np.asarray(bank["interaction_matrix"].sel(defocus=defocus, method="nearest"))
+        # (nearest: the bank's coordinate is the float the bank wrote; checked above)
         cmat, _, kept = command_matrix(imat, cap)
         matrices[defocus] = cmat.astype(np.asarray(ctx.make(defocus)[1]).dtype)
         print(f"command matrix at {defocus} m rebuilt with condition cap {cap:g}: {kept} modes")
