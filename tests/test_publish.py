@@ -179,3 +179,25 @@ def test_replay_of_a_k3_loop_is_exact_and_catches_an_altered_value(kept_run, tmp
     with pytest.raises(AssertionError, match=r"(?s)1 of 1 replayed loops differ.*k3 loop"):
         verify(again, exact=True)
     verify(again, exact=False)
+
+
+def test_a_missing_or_unreadable_ledger_beside_kept_stores_stops_the_run(tmp_path, capsys):
+    """Without its ledger a run directory's stores would be remade over (13.9 h at paper
+    scale) or trusted unchecked; the publish tool stops first, naming the ledger."""
+    dest = tmp_path / "run"
+    (dest / "parts" / "sweep" / "realization_0" / "seeing_00.zarr").mkdir(parents=True)
+    (dest / "config.yaml").write_text("sweep:\n  split: seeing\n")
+    with pytest.raises(ValueError, match=r"ledger\.json: missing, but .* holds 1 stores"):
+        publish.check_one_physics(dest)
+    assert publish.main([str(dest), "--workdir", str(tmp_path / "work")]) == 2
+    assert "ledger.json: missing" in capsys.readouterr().err
+    assert not (tmp_path / "work").exists()  # stopped before any job
+    (dest / "ledger.json").write_text("{not json")
+    with pytest.raises(ValueError, match="cannot be read"):
+        publish.check_one_physics(dest)
+    (dest / "ledger.json").write_text("[1, 2]")
+    with pytest.raises(ValueError, match="not a ledger"):
+        publish.check_one_physics(dest)
+    empty = tmp_path / "new"
+    empty.mkdir()
+    assert publish.check_one_physics(empty, "a" * 40) == "a" * 40  # a new run: no ledger yet

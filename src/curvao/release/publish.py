@@ -78,9 +78,40 @@ def part_targets(settings: Settings) -> list[str]:
     ]
 
 
+def _kept_stores(dest: Path) -> list[str]:
+    """The stores in a run directory (parts and final stores), relative to it."""
+    found = sorted(p.relative_to(dest).as_posix() for p in dest.glob("parts/*/*/*.zarr"))
+    return found + sorted(p.name for p in dest.glob("*.zarr"))
+
+
 def _read_ledger(dest: Path) -> dict[str, dict]:
+    """The run directory's ledger; ``{}`` for a new run (no ledger and no store yet).
+
+    Raises
+    ------
+    ValueError
+        If the ledger cannot be read or is not a mapping, or if it is missing beside
+        stores of the run: without it those stores would be remade, or trusted, blindly.
+    """
     path = dest / LEDGER
-    return json.loads(path.read_text()) if path.exists() else {}
+    if not path.exists():
+        kept = _kept_stores(dest)
+        if kept:
+            raise ValueError(
+                f"{path}: missing, but {dest} holds {len(kept)} stores of the run (e.g. "
+                f"{kept[0]}); restore the ledger from git (git checkout -- {path}), or delete "
+                "the stores to start the run anew"
+            )
+        return {}
+    try:
+        ledger = json.loads(path.read_text())
+    except (OSError, ValueError) as err:
+        raise ValueError(
+            f"{path}: cannot be read ({err}); restore it from git (git checkout -- {path})"
+        ) from None
+    if not isinstance(ledger, dict):
+        raise ValueError(f"{path}: not a ledger (a JSON object of stores)")
+    return ledger
 
 
 def _write_ledger(dest: Path, ledger: dict[str, dict]) -> None:
@@ -369,7 +400,11 @@ def main(argv: list[str] | None = None) -> int:
         "--allow-modified", action="store_true", help="run uncommitted code (not publishable)"
     )
     args = parser.parse_args(argv)
-    run(args.dest, args.workdir, args.cores, args.commit, args.until, args.allow_modified)
+    try:
+        run(args.dest, args.workdir, args.cores, args.commit, args.until, args.allow_modified)
+    except ValueError as err:  # a run directory, ledger or configuration it cannot use
+        print(f"curvao publish: error: {err}", file=sys.stderr)
+        return 2
     return 0
 
 
