@@ -10,8 +10,8 @@ task (:func:`curvao.pipeline.loop_runs.run_loops`).
 Regularisations:
 
 * ``cond:C`` -- truncated SVD with a condition-number cap ``C``
-  (:func:`curvao.control.interaction.command_matrix`; ``C = 1000`` is the former default
-  relative threshold 1e-3, ``C = 15`` YAO's ``mat.condition`` in its curvature examples);
+  (:func:`curvao.control.interaction.command_matrix`; ``C = 1000`` is a relative
+  threshold of 1e-3, the cap of ``published/paper``, ``C = 15`` YAO's ``mat.condition`` in its curvature examples);
 * ``tikhonov:A`` -- ``(D^T D + (A s_max)^2 I)^-1 D^T``, a damped least-squares inverse
   with the damping ``A`` relative to the largest singular value ``s_max``.
 

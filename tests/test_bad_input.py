@@ -540,8 +540,8 @@ def test_snakemake_refuses_a_section_written_twice_in_one_configfile(tmp_path):
 
 
 def test_snakemake_config_values_have_their_yaml_types(tmp_path):
-    """``--config loop={iterations: 40}``: Snakemake hands the nested 40 over as a string,
-    which validation refused as not an integer; it now counts as 40, and a bad value is
+    """``--config loop={iterations: 40}``: Snakemake hands the nested 40 over as a string;
+    the run reads it as the integer 40, and a bad value is
     refused naming its key."""
     code, out = _dry_run(tmp_path, "--configfile", str(TEST), "--config", "loop={iterations: 40}")
     assert code == 0, out
