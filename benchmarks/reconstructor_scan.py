@@ -11,7 +11,8 @@ Regularisations:
 
 * ``cond:C`` -- truncated SVD with a condition-number cap ``C``
   (:func:`curvao.control.interaction.command_matrix`; ``C = 1000`` is a relative
-  threshold of 1e-3, the cap of ``published/paper``, ``C = 15`` YAO's ``mat.condition`` in its curvature examples);
+  threshold of 1e-3, the cap of ``published/paper``, ``C = 15`` YAO's ``mat.condition``
+  in its curvature examples);
 * ``tikhonov:A`` -- ``(D^T D + (A s_max)^2 I)^-1 D^T``, a damped least-squares inverse
   with the damping ``A`` relative to the largest singular value ``s_max``.
 
