@@ -16,6 +16,7 @@ from snakemake.exceptions import WorkflowError
 from snakemake_interface_executor_plugins.settings import ExecMode
 
 from curvao.config import (
+    DEFAULT_CONFIG,
     ConfigError,
     defocus_label,
     parse_settings,
@@ -25,16 +26,17 @@ from curvao.workflow.snakehooks import on_start, store_warnings
 from curvao.system import fresnel_grids
 
 
-configfile: str(Path(workflow.basedir) / "config" / "config.yaml")
+configfile: str(DEFAULT_CONFIG)
 
 
-# The configuration as curvao reads it: config/config.yaml, every --configfile (duplicate
+# The configuration as curvao reads it: the defaults (curvao.config.DEFAULT_CONFIG, shown in
+# a clone as config/config.yaml), every --configfile (duplicate
 # keys refused, which Snakemake's loader would silently merge) and the --config values with
 # their YAML types; validated, and the run stopped before the DAG is built (no job runs) if
 # it is invalid. Snakemake's own reading is replaced by it, so every rule sees the same.
 try:
     _curvao_config = workflow_config(
-        Path(workflow.basedir) / "config" / "config.yaml",
+        DEFAULT_CONFIG,
         list(workflow.overwrite_configfiles),
         workflow.config_settings.overwrite_config,
     )

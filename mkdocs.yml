@@ -6,6 +6,7 @@ docs_dir: docs
 site_dir: site
 strict: true
 exclude_docs: |
+  extensions/
   gen_ref_pages.py
   gen_published_figures.py
 
@@ -28,6 +29,7 @@ markdown_extensions:
 nav:
   - Overview: index.md
   - Getting started: getting-started.md
+  - Tutorial: tutorial/tutorial.ipynb
   - Configuration: configuration.md
   - Physics choices: physics.md
   - Data products: data-products.md
@@ -45,6 +47,12 @@ nav:
 
 plugins:
   - search
+  # the tutorial notebook is executed on every build: an error in it fails the build
+  - mkdocs-jupyter:
+      execute: true
+      allow_errors: false
+      include_source: true
+      include: ["tutorial/*.ipynb"]
   - gen-files:
       scripts:
         - docs/gen_ref_pages.py
@@ -57,6 +65,10 @@ plugins:
         python:
           paths: [src]
           options:
+            extensions:
+              - docs/extensions/sphinx_roles.py:SphinxRoles
+            scoped_crossrefs: true
+            show_if_no_docstring: true
             docstring_style: numpy
             show_source: false
             show_root_heading: true

@@ -74,15 +74,10 @@ from curvao.compute.lapclock import FFT_STAGES, StageClock
 if TYPE_CHECKING:
     from curvao.config.settings import Settings
 
-REPO_CONFIG = Path(__file__).resolve().parents[2] / "config" / "config.yaml"
-
-
 def _default_settings() -> Settings:
     from curvao.config.loading import load_settings
 
-    if not REPO_CONFIG.exists():
-        raise FileNotFoundError(f"{REPO_CONFIG} not found: run from a curvao checkout")
-    return load_settings(REPO_CONFIG)
+    return load_settings()
 
 
 def baseline_loop(system, cmat, seeing, defocus, gain, iterations):
@@ -298,7 +293,7 @@ def _sweep_settings(iterations: int) -> Settings:
             "scheduler_address": None,
         },
     }
-    return load_settings(REPO_CONFIG, overrides=overrides)
+    return load_settings(overrides=overrides)
 
 
 def _warm_worker(system_path: str, bank_path: str, settings: Settings) -> int:

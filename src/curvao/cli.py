@@ -1,4 +1,5 @@
 """Command-line interface: ``curvao loop`` runs one closed loop on the stored system;
+``curvao config`` prints the configuration (the defaults, or files merged onto them);
 ``curvao show`` prints a summary of a store; ``curvao seal`` records checksums in stores
 written before curvao recorded them."""
 
@@ -104,7 +105,7 @@ def cmd_loop(args: argparse.Namespace) -> int:
     """Run one closed loop and print its long-exposure Strehl."""
     from curvao.pipeline.loop_runs import run_loop
 
-    paths = args.config or ["config/config.yaml"]
+    paths = args.config or []
     overrides: dict = {"loop": {"gain": args.gain}}
     if args.iterations is not None:
         overrides["loop"]["iterations"] = args.iterations
@@ -196,6 +197,24 @@ def cmd_loop(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_config(args: argparse.Namespace) -> int:
+    """Print the defaults (with their comments), or the files merged onto them."""
+    from curvao.config.loading import DEFAULT_CONFIG, load_config
+
+    if not args.config:
+        sys.stdout.write(DEFAULT_CONFIG.read_text(encoding="utf-8"))
+        return 0
+    try:
+        merged = load_config(*args.config)
+    except ConfigError as err:
+        print(f"curvao: {err}", file=sys.stderr)
+        return 2
+    import yaml
+
+    sys.stdout.write(yaml.safe_dump(merged, sort_keys=False, default_flow_style=None))
+    return 0
+
+
 def cmd_show(args: argparse.Namespace) -> int:
     """Print a readable summary of a store, or the values of one of its variables."""
     from curvao.store.show import run
@@ -245,12 +264,19 @@ def build_parser() -> argparse.ArgumentParser:
         "--config",
         action="append",
         metavar="YAML",
-        help="configuration file(s), merged in order (default: config/config.yaml)",
+        help="configuration file(s), merged in order onto the defaults (`curvao config` "
+        "prints them)",
     )
     lp.add_argument("--results", default="results", help="folder of the stores (default: results)")
     lp.add_argument("--json", action="store_true", help="print the result as one JSON object")
     lp.add_argument("--quiet", action="store_true", help="no progress or notes on stderr")
     lp.set_defaults(func=cmd_loop)
+    cp = sub.add_parser(
+        "config",
+        help="print the default configuration, or the given files merged onto it (validated)",
+    )
+    cp.add_argument("config", nargs="*", metavar="YAML", help="configuration files, in order")
+    cp.set_defaults(func=cmd_config)
     sp = sub.add_parser("show", help="print a readable summary of a curvao store")
     sp.add_argument("store", metavar="STORE", help="a Zarr store, e.g. results/fits.zarr")
     sp.add_argument("--var", metavar="NAME", help="print the values of this variable instead")

@@ -114,8 +114,9 @@ def load_screen(path: str | PathLike, min_shape: tuple[int, int]) -> np.ndarray:
     """Load a user phase screen from a ``.npy`` file.
 
     The file must hold a real, finite, 2-D floating-point array of phase in radians
-    for r0 = 1 pixel (the normalisation of :func:`make_phase_screen`: structure
-    function ``6.88 (r/px)^(5/3)``), laid out as ``(rows, cols)`` with the wind
+    for r0 = 1 pixel (the normalisation of
+    :func:`~curvao.atmosphere.phase_screens.make_phase_screen`: structure function
+    ``6.88 (r/px)^(5/3)``), laid out as ``(rows, cols)`` with the wind
     along the columns, at least ``min_shape`` (see :func:`screen_file_shape`).
 
     Parameters

@@ -215,7 +215,8 @@ def resample_to_steps(
     Parameters
     ----------
     time_s : array_like, shape (n,)
-        Sample times [s], strictly increasing (any origin), as from :func:`read_seeing_file`.
+        Sample times [s], strictly increasing (any origin), as from
+        :func:`~curvao.atmosphere.seeing_files.read_seeing_file`.
     seeing_arcsec : array_like, shape (n,)
         Seeing of each sample [arcsec], > 0.
     n_steps : int

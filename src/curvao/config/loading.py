@@ -1,5 +1,5 @@
-"""Reading the configuration: YAML files (duplicate keys refused) merged onto the default
-``config/config.yaml``, then validated.
+"""Reading the configuration: YAML files (duplicate keys refused) merged onto the
+defaults shipped with the package (:data:`DEFAULT_CONFIG`), then validated.
 """
 
 from __future__ import annotations
@@ -22,10 +22,10 @@ __all__ = [
     "workflow_config",
 ]
 
-DEFAULT_CONFIG = Path("config") / "config.yaml"
-"""The default configuration, relative to the repository root (the Snakemake working
-directory). It is not shipped inside the package; :func:`load_config` reads it when it
-is given no path."""
+DEFAULT_CONFIG = Path(__file__).resolve().with_name("defaults.yaml")
+"""The default configuration: the paper's system (Table 1) and the full reproduction,
+every key with its comment. Package data (``curvao/config/defaults.yaml``; a clone
+also shows it as ``config/config.yaml``). Every reader merges the user's files onto it."""
 
 
 # ---------------------------------------------------------------------------------------
@@ -85,16 +85,17 @@ def _deep_merge(base: dict, update: Mapping) -> dict:
     return base
 
 
-def load_config(*paths: str | Path, overrides: Mapping | None = None) -> dict:
-    """Read, merge and validate configuration files.
+def load_config(*paths: str | Path | Mapping, overrides: Mapping | None = None) -> dict:
+    """Read the defaults, merge configuration files and overrides onto them, validate.
 
     Parameters
     ----------
-    *paths : str or Path
-        YAML files read in order; each is deep-merged onto the previous ones (mappings
-        merged key by key, lists and scalars replaced). The first is normally the complete
-        ``config/config.yaml``; later ones are override files. With no path,
-        :data:`DEFAULT_CONFIG` (relative to the current directory) is read.
+    *paths : str, Path or mapping
+        YAML files (or nested mappings of the same keys), each deep-merged in order onto
+        :data:`DEFAULT_CONFIG` and those before it (mappings merged key by key, lists and
+        scalars replaced), so that a file names only what differs from the defaults.
+        Naming the default file itself (or ``config/config.yaml`` of a clone) changes
+        nothing.
     overrides : mapping, optional
         Nested mapping merged last, in the same way (e.g. ``{"loop": {"gain": 0.3}}``).
 
@@ -109,19 +110,31 @@ def load_config(*paths: str | Path, overrides: Mapping | None = None) -> dict:
         If a file cannot be read, is malformed YAML or is not a mapping, or if the merged
         configuration is invalid (see :func:`validate_config`).
     """
-    if not paths:
-        paths = (DEFAULT_CONFIG,)
-    cfg: dict = {}
-    for path in paths:
-        _deep_merge(cfg, _read_yaml(Path(path)))
-    if overrides is not None:
-        if not isinstance(overrides, Mapping):
-            raise ConfigError(f"config overrides must be a mapping, got {type(overrides).__name__}")
-        _deep_merge(cfg, overrides)
+    cfg = _read_yaml(DEFAULT_CONFIG)
+    for source in (*paths, *(() if overrides is None else (overrides,))):
+        if isinstance(source, Mapping):
+            _deep_merge(cfg, source)
+        elif isinstance(source, str | Path):
+            if not _is_default(Path(source)):
+                _deep_merge(cfg, _read_yaml(Path(source)))
+        else:
+            raise ConfigError(
+                "a configuration must be a YAML file (str or Path) or a mapping of keys, "
+                f"got {type(source).__name__}"
+            )
     return validate_config(cfg)
 
 
-def load_settings(*paths: str | Path, overrides: Mapping | None = None) -> Settings:
+def _is_default(path: Path) -> bool:
+    """Whether ``path`` is the default file (through a link such as a clone's
+    ``config/config.yaml``)."""
+    try:
+        return path.resolve() == DEFAULT_CONFIG
+    except OSError:
+        return False
+
+
+def load_settings(*paths: str | Path | Mapping, overrides: Mapping | None = None) -> Settings:
     """:func:`load_config`, parsed into :class:`curvao.config.settings.Settings`."""
     return parse_settings(load_config(*paths, overrides=overrides), validate=False)
 
@@ -159,9 +172,10 @@ def workflow_config(
 ) -> dict:
     """The configuration of a Snakemake run, read by curvao's loader rather than Snakemake's.
 
-    ``default`` (the workflow's ``config/config.yaml``), then every ``--configfile`` in
-    order, each read with duplicate keys refused (Snakemake's own loader keeps the last
-    of two sections of the same name), then the ``--config`` values
+    ``default`` (the workflow's default file; :data:`DEFAULT_CONFIG` is read in any case),
+    then every ``--configfile`` in order, each read with duplicate keys refused
+    (Snakemake's own loader keeps the last of two sections of the same name), then the
+    ``--config`` values
     (:func:`command_line_values`); validated as :func:`load_config` does.
 
     Raises

@@ -172,8 +172,8 @@ def _message(error: jsonschema.ValidationError, root: Mapping) -> ConfigError:
         missing = [k for k in error.validator_value if k not in instance]
         key = _dotted([*path, missing[0]]) if missing else _dotted(path)
         return ConfigError(
-            f"config key '{key}': missing (required {_section(path)}; config/config.yaml "
-            "lists every key)"
+            f"config key '{key}': missing (required {_section(path)}; the defaults, "
+            "printed by `curvao config`, list every key)"
         )
     # Anything else is a value error: describe everything the key's schema allows, so that
     # alternatives ("an integer >= 16 or 'auto'") and full ranges appear in the message.

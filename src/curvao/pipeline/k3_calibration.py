@@ -132,8 +132,9 @@ def run_k3_loop(
 ) -> LoopResult:  # fmt: skip
     """One k3 loop: ``adaptive.k3.iterations`` at constant seeing, defocus and gain.
 
-    ``system`` is the Sec. 4 system of the realisation (:func:`adaptive_system`);
-    photon noise at ``source.magnitude``, seeded for ``realization``.
+    ``system`` is the Sec. 4 system of the realisation
+    (:func:`~curvao.pipeline.section4.adaptive_system`); photon noise at
+    ``source.magnitude``, seeded for ``realization``.
     """
     settings = system.settings
     n = settings.adaptive.k3.iterations

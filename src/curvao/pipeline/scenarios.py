@@ -7,9 +7,9 @@ magnitude (named ``<scenario>_m<magnitude>`` when a scenario has several), and r
 for every realisation. The seeing sequence is the same for all realisations (it is
 the scenario, not the turbulence). At each iteration the normalised screen window
 is scaled to the seeing of that iteration, ``(dx / r0(seeing_t))^(5/6)``
-(:func:`seeing_turbulence`). The initial defocus is Eq. 4: ``k2`` of ``fits.zarr``
-times the Eq. 4 abscissa of theta50 of an uncorrected long-exposure image at the
-initial seeing on the realisation's Sec. 4 screen
+(:func:`~curvao.pipeline.section4.seeing_turbulence`). The initial defocus is Eq. 4:
+``k2`` of ``fits.zarr`` times the Eq. 4 abscissa of theta50 of an uncorrected
+long-exposure image at the initial seeing on the realisation's Sec. 4 screen
 (:func:`curvao.pipeline.longexposure.long_exposure`, frames spread over the screen), snapped
 to the bank within ``adaptive.controller.bounds_m``. The gain is ``g0`` of
 ``fits.zarr`` at the sweep seeing closest to the mean seeing of the sequence, kept
@@ -336,7 +336,7 @@ def run_scenario(
     Parameters
     ----------
     system : System
-        The Sec. 4 system of the realisation (:func:`adaptive_system` with
+        The Sec. 4 system of the realisation (:func:`~curvao.pipeline.section4.adaptive_system` with
         ``realization``): its screen is the run's turbulence.
     scenario : Scenario
     mode : {"adjusted", "held"}

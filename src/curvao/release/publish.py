@@ -63,7 +63,6 @@ __all__ = [
 #: Stores of a finished run that are published (system and bank rebuild in minutes).
 FINAL_STORES = ("sweep", "longexposure", "fits", "k3", "adaptive", "magnitude_scan")
 LEDGER = "ledger.json"
-REPO_CONFIG = Path(__file__).resolve().parents[3] / "config" / "config.yaml"
 
 
 def part_targets(settings: Settings) -> list[str]:
@@ -345,7 +344,7 @@ def run(
     """
     dest, workdir = Path(dest).absolute(), Path(workdir).absolute()
     configfile = dest / "config.yaml"
-    settings = load_settings(REPO_CONFIG, configfile)
+    settings = load_settings(configfile)
     if settings.sweep.split != "seeing":
         raise ValueError(f"{configfile}: a kept run needs sweep.split: seeing")
     identity = source_identity()

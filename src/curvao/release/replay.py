@@ -47,7 +47,6 @@ __all__ = [
 CROSS_MACHINE_RTOL = 5e-4
 
 COMPARED = ("strehl", "residual_rms", "dm_phase_variance")
-REPO_CONFIG = Path(__file__).resolve().parents[3] / "config" / "config.yaml"
 
 
 @dataclass(frozen=True)
@@ -208,7 +207,7 @@ def _run_setup(run_dir: Path) -> tuple[Settings, Path]:
     wisdom = run_dir / "fftw-wisdom.json"
     if wisdom.exists() and "CURVAO_FFTW_WISDOM" not in os.environ:
         os.environ["CURVAO_FFTW_WISDOM"] = str(wisdom)
-    return load_settings(REPO_CONFIG, run_dir / "config.yaml"), wisdom
+    return load_settings(run_dir / "config.yaml"), wisdom
 
 
 def replay_in_process(

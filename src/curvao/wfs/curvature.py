@@ -20,13 +20,13 @@ pupil coordinates) and the signal is ``(I_+ - I_-) / (I_+ + I_-)``.
 The transfer-function propagator is exact for the periodic continuation of the
 grid: light diffracted further than the guard band between the collection
 radius and the grid edge wraps around and lands in the wrong sub-aperture.
-Light at spatial frequency ``f`` moves by ``lambda z f``; :func:`fresnel_grid_size`
-makes the grid wide enough that light up to the grid's Nyquist frequency
-``1 / (2 dx)``, leaving the pupil edge, cannot wrap back into the collection
-disc (see there). Light moved further than ``R + R_c`` misses the collection
-disc from any pupil point, so the transfer function rolls off beyond that
-displacement (:func:`escape_taper`) and the grid need not hold it: this is what
-sets the grid at small defocus, where ``lambda z / (2 dx)`` is larger.
+Light at spatial frequency ``f`` moves by ``lambda z f``;
+:func:`~curvao.wfs.fresnel.fresnel_grid_size` makes the grid wide enough that light up
+to the grid's Nyquist frequency ``1 / (2 dx)``, leaving the pupil edge, cannot wrap back
+into the collection disc (see there). Light moved further than ``R + R_c`` misses the
+collection disc from any pupil point, so the transfer function rolls off beyond that
+displacement (:func:`~curvao.wfs.fresnel.escape_taper`) and the grid need not hold it:
+this is what sets the grid at small defocus, where ``lambda z / (2 dx)`` is larger.
 ``tests/test_wfs.py`` checks the choice against larger grids without the roll-off.
 
 In the geometric-optics limit the transport-of-intensity equation gives,
@@ -322,7 +322,7 @@ def make_curvature_sensor(
         The outer ring collects light out to this many pupil radii; the inner
         ring collects down to the axis.
     grid : int or "auto"
-        Fresnel grid size [pixels]; ``"auto"`` picks :func:`fresnel_grid_size`.
+        Fresnel grid size [pixels]; ``"auto"`` picks :func:`~curvao.wfs.fresnel.fresnel_grid_size`.
     min_grid : int, optional
         Smallest grid for ``"auto"`` (default: the phase grid).
     xp : module
@@ -332,9 +332,9 @@ def make_curvature_sensor(
         array-module code that CuPy also runs.
     taper : float or None
         Width of the roll-off that drops light bound outside the collection disc
-        (:func:`escape_taper`); None keeps all frequencies up to Nyquist, as does a
-        roll-off that would blur the images on the scale of the smallest sub-aperture
-        (:func:`curvao.wfs.fresnel.sensor_escape_taper`).
+        (:func:`~curvao.wfs.fresnel.escape_taper`); None keeps all frequencies up to
+        Nyquist, as does a roll-off that would blur the images on the scale of the
+        smallest sub-aperture (:func:`curvao.wfs.fresnel.sensor_escape_taper`).
 
     Returns
     -------

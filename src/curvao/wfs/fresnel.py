@@ -243,7 +243,8 @@ def sensor_grid_size(
     taper: float | None = ESCAPE_TAPER,
     subaperture_m: float | None = None,
 ) -> int:
-    """Fresnel grid of the sensor at one defocus, as :func:`make_curvature_sensor` picks it.
+    """Fresnel grid of the sensor at one defocus, as
+    :func:`~curvao.wfs.curvature.make_curvature_sensor` picks it.
 
     Parameters
     ----------

@@ -64,7 +64,7 @@ def forward_signals_to_jobs() -> None:
     """On SIGINT or SIGTERM, stop the running jobs, then do what was done before.
 
     Installs a handler for each signal that terminates every descendant of this process
-    (see :func:`_terminate_descendants`) and then calls the handler in place before (for
+    (see ``_terminate_descendants``) and then calls the handler in place before (for
     Snakemake: raise ``KeyboardInterrupt``, or its own graceful exit on SIGTERM). Call it
     where Snakemake has installed its handlers, i.e. in ``onstart``. A signal that is
     ignored stays ignored.
