@@ -22,6 +22,7 @@ from curvao.config import (
     parse_settings,
     workflow_config,
 )
+from curvao.pipeline.sweep import planned_cost
 from curvao.workflow.snakehooks import on_start, store_warnings
 from curvao.system import fresnel_grids
 
@@ -65,6 +66,9 @@ FRESNEL_GRIDS = sorted(set(fresnel_grids(SETTINGS).values()))
 if workflow.exec_mode == ExecMode.DEFAULT:
     for line in store_warnings(Path("results")):
         print(f"curvao: warning: {line}", file=sys.stderr)
+    # A dry run (-n) also says what the sweep, the costly stage, will take.
+    if workflow.output_settings.dryrun:
+        print(f"curvao: {planned_cost(SETTINGS, max(workflow.cores or 1, 1))}", file=sys.stderr)
 
 
 onstart:

@@ -1,5 +1,6 @@
 """Command-line interface: ``curvao loop`` runs one closed loop on the stored system;
 ``curvao config`` prints the configuration (the defaults, or files merged onto them);
+``curvao instrument`` writes a system file for one's own curvature instrument;
 ``curvao show`` prints a summary of a store; ``curvao seal`` records checksums in stores
 written before curvao recorded them."""
 
@@ -215,6 +216,30 @@ def cmd_config(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_instrument(args: argparse.Namespace) -> int:
+    """Write a system file for a curvature instrument, its grids scaled by Eq. 4."""
+    from curvao.config.instrument import instrument_config, instrument_yaml
+
+    try:
+        system = instrument_config(
+            args.diameter, args.obstruction, args.subapertures, args.rings, args.rate
+        )
+        text = instrument_yaml(system, args.name)
+    except (ValueError, ConfigError) as err:
+        print(f"curvao instrument: {err}", file=sys.stderr)
+        return 2
+    if args.output is None:
+        sys.stdout.write(text)
+        return 0
+    out = Path(args.output)
+    if out.exists() and not args.force:
+        print(f"curvao instrument: {out} exists (--force replaces it)", file=sys.stderr)
+        return 2
+    out.write_text(text, encoding="utf-8")
+    print(f"wrote {out}: `snakemake -n calibration --configfile {out}` shows the cost")
+    return 0
+
+
 def cmd_show(args: argparse.Namespace) -> int:
     """Print a readable summary of a store, or the values of one of its variables."""
     from curvao.store.show import run
@@ -277,6 +302,22 @@ def build_parser() -> argparse.ArgumentParser:
     )
     cp.add_argument("config", nargs="*", metavar="YAML", help="configuration files, in order")
     cp.set_defaults(func=cmd_config)
+    ip = sub.add_parser(
+        "instrument",
+        help="write a system file for a curvature instrument (grids scaled by Eq. 4)",
+    )
+    ip.add_argument("--diameter", type=float, required=True, help="telescope diameter D [m]")
+    ip.add_argument("--obstruction", type=float, required=True, help="central obstruction [m]")
+    ip.add_argument("--subapertures", type=int, required=True, help="number of sub-apertures N")
+    ip.add_argument(
+        "--rings", type=int, nargs="+", metavar="N_K",
+        help="sub-apertures per ring, centre outwards (default: nearly square sectors)",
+    )  # fmt: skip
+    ip.add_argument("--rate", type=float, default=1000.0, help="loop rate [Hz] (default 1000)")
+    ip.add_argument("--name", default="my instrument", help="name in the file's header")
+    ip.add_argument("-o", "--output", metavar="YAML", help="file to write (default: stdout)")
+    ip.add_argument("--force", action="store_true", help="replace an existing --output file")
+    ip.set_defaults(func=cmd_instrument)
     sp = sub.add_parser("show", help="print a readable summary of a curvao store")
     sp.add_argument("store", metavar="STORE", help="a Zarr store, e.g. results/fits.zarr")
     sp.add_argument("--var", metavar="NAME", help="print the values of this variable instead")

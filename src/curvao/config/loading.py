@@ -85,7 +85,9 @@ def _deep_merge(base: dict, update: Mapping) -> dict:
     return base
 
 
-def load_config(*paths: str | Path | Mapping, overrides: Mapping | None = None) -> dict:
+def load_config(
+    *paths: str | Path | Mapping, overrides: Mapping | None = None, validate: bool = True
+) -> dict:
     """Read the defaults, merge configuration files and overrides onto them, validate.
 
     Parameters
@@ -98,11 +100,14 @@ def load_config(*paths: str | Path | Mapping, overrides: Mapping | None = None) 
         nothing.
     overrides : mapping, optional
         Nested mapping merged last, in the same way (e.g. ``{"loop": {"gain": 0.3}}``).
+    validate : bool
+        Validate the merged configuration (:func:`validate_config`); ``False`` returns
+        it as merged, for code that derives keys from it before they are complete.
 
     Returns
     -------
     dict
-        The merged, validated configuration.
+        The merged (and validated) configuration.
 
     Raises
     ------
@@ -122,7 +127,7 @@ def load_config(*paths: str | Path | Mapping, overrides: Mapping | None = None) 
                 "a configuration must be a YAML file (str or Path) or a mapping of keys, "
                 f"got {type(source).__name__}"
             )
-    return validate_config(cfg)
+    return validate_config(cfg) if validate else cfg
 
 
 def _is_default(path: Path) -> bool:

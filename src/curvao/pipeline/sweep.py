@@ -283,6 +283,45 @@ def describe_cost(settings: Settings, tasks: Sequence[tuple[int, int, int]], wor
     return line
 
 
+def planned_cost(settings: Settings, workers: int) -> str:
+    """One line: what the whole sweep of a configuration will cost, before any of it runs.
+
+    Realisation 0 runs every (seeing, defocus); each further realisation a window of up
+    to ``2 realizations.sweep_window + 1`` defocus values around realisation 0's optimum
+    at each seeing, which is not known yet: it is counted as that share of realisation
+    0's loops at every grid. The time is the FFT floor where ``results/fft_plans.json``
+    records this machine's transforms (:func:`describe_cost`); the loops take 1.4-1.8
+    times as long.
+    """
+    seeing, defocus, _ = settings.sweep.axes()
+    first = [(0, i, j) for i in range(seeing.size) for j in range(defocus.size)]
+    window = min(2 * rz.sweep_window(settings) + 1, defocus.size)
+    share = 1 + (rz.count(settings) - 1) * window / defocus.size
+    cost = {n: round(it * share) for n, it in task_cost(settings, first).items()}
+    parts = ", ".join(f"{n} px: {it / 1e6:.2f} M" for n, it in cost.items())
+    later = (
+        "the whole grid in each"
+        if window == defocus.size
+        else f"windows of {window} after the first"
+    )
+    line = (
+        f"the sweep: {rz.count(settings)} realisations of {seeing.size} seeing x {defocus.size} "
+        f"defocus values ({later}), loop iterations by Fresnel grid {parts}"
+    )
+    from curvao.pipeline.tasks import fft_floor_seconds
+
+    floor = fft_floor_seconds(cost, workers)
+    if floor is None:
+        return line + (
+            "; for a time on this machine, `snakemake -j2 results/fft_plans.json` (with the "
+            "same --configfile) times its transforms"
+        )
+    return line + (
+        f"; on {workers} worker{'s' if workers != 1 else ''} the transforms alone take "
+        f"{floor / 3600:.2f} h, the loops about {1.4 * floor / 3600:.1f}-{1.8 * floor / 3600:.1f} h"
+    )
+
+
 def task_order(settings: Settings, todo: list[tuple[int, int, int]]) -> list[tuple[int, int, int]]:
     """Expensive tasks (small defocus: large Fresnel grid) first, for load balance; then
     by realisation and seeing."""
