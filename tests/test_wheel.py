@@ -79,12 +79,13 @@ def test_the_tutorials_first_calls_run_from_the_wheel(installed):
         "system = curvao.build_system('small.yaml')\n"
         "loop = curvao.closed_loop(system, seeing_arcsec=0.4, defocus_m=0.5, gain=0.3,"
         " iterations=60, psf_frames=10)\n"
-        "print(json.dumps([loop.strehl, float(loop.psf.sel(x=0, y=0)), loop.psf.attrs['frames']]))\n"
+        "axis = float(loop.psf.sel(x=0, y=0))\n"
+        "print(json.dumps([loop.strehl, axis, loop.psf.attrs['frames']]))\n"
     )
     done = _python(site, work, "-c", code)
     assert done.returncode == 0, done.stderr
     strehl, on_axis, frames = json.loads(done.stdout)
-    assert 0 < strehl < 1 and frames == 10
+    assert 0 < strehl < 1 and 0 < on_axis < 1 and frames == 10
 
 
 def test_curvao_loop_runs_from_the_wheel_with_a_file_of_changes_only(installed):
