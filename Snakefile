@@ -23,7 +23,8 @@ from curvao.config import (
     workflow_config,
 )
 from curvao.pipeline.sweep import planned_cost
-from curvao.workflow.snakehooks import on_start, store_warnings
+from curvao.pipeline.sweep_store import store_hash as sweep_store_hash
+from curvao.workflow.snakehooks import on_start, stores_of_other_configuration, store_warnings
 from curvao.system import fresnel_grids
 
 
@@ -66,6 +67,16 @@ FRESNEL_GRIDS = sorted(set(fresnel_grids(SETTINGS).values()))
 if workflow.exec_mode == ExecMode.DEFAULT:
     for line in store_warnings(Path("results")):
         print(f"curvao: warning: {line}", file=sys.stderr)
+    # The report's captions quote the configuration: they must be the figures' own.
+    if any(arg.startswith("--report") for arg in sys.argv):
+        made_with = {**HASH, "sweep": sweep_store_hash(SETTINGS)}  # the whole sweep store's
+        other = stores_of_other_configuration(Path("results"), made_with)
+        if other:
+            raise WorkflowError(
+                "the report would caption figures made with another configuration than this "
+                f"one (config_hash {SETTINGS.config_hash}): {', '.join(other)}. Give the "
+                "--configfile options of the run that made them, or rerun it first"
+            )
     # A dry run (-n) also says what the sweep, the costly stage, will take.
     if workflow.output_settings.dryrun:
         print(f"curvao: {planned_cost(SETTINGS, max(workflow.cores or 1, 1))}", file=sys.stderr)

@@ -225,6 +225,30 @@ def test_rerun_has_nothing_to_do(run_dir):
     assert "Nothing to be done" in proc.stdout + proc.stderr, _report(proc)
 
 
+def test_the_report_captions_the_runs_own_configuration(run_dir):
+    """``snakemake --report`` with the run's configuration collects its figures; without it
+    the captions would quote the default configuration's values, and it is refused, naming
+    the stores made with the other one."""
+    base = [
+        sys.executable, "-m", "snakemake", "--cores", "2", "--snakefile", str(REPO / "Snakefile"),
+        "--directory", str(run_dir),
+    ]  # fmt: skip
+    report = run_dir / "report.html"
+    proc = subprocess.run(
+        [*base, "--report", str(report), "--configfile", str(TEST_CONFIG)],
+        capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert proc.returncode == 0, _report(proc)
+    assert report.stat().st_size > 0
+    proc = subprocess.run(
+        [*base, "--report", str(run_dir / "other.html")],
+        capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert proc.returncode != 0, _report(proc)
+    assert "another configuration" in proc.stderr and "fits.zarr" in proc.stderr, _report(proc)
+    assert not (run_dir / "other.html").exists()
+
+
 def test_invalid_config_fails_before_any_job(tmp_path):
     bad = tmp_path / "bad.yaml"
     bad.write_text("loop:\n  not_a_real_key: 3\n")

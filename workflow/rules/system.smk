@@ -2,6 +2,9 @@
 
 
 rule system:
+    input:
+        # a screen file is read by its content (its digest is in the stage hash, HASH)
+        screen=[SETTINGS.atmosphere.screen_file] if SETTINGS.atmosphere.screen_file else [],
     output:
         update(directory("results/system.zarr")),
     benchmark:

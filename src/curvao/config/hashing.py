@@ -14,6 +14,8 @@ import numpy as np
 
 __all__ = [
     "config_hash",
+    "file_digest",
+    "named_files",
 ]
 
 
@@ -90,6 +92,43 @@ HASH_IGNORED: tuple[str, ...] = (
 )
 
 
+def named_files(cfg: Mapping) -> dict[str, str]:
+    """The files a configuration names, by dotted key: ``atmosphere.screen_file`` and the
+    ``path`` of every recorded seeing sequence (``adaptive.scenarios.NAME.path``)."""
+    found: dict[str, str] = {}
+    atm = cfg.get("atmosphere")
+    if isinstance(atm, Mapping) and atm.get("screen_file"):
+        found["atmosphere.screen_file"] = str(atm["screen_file"])
+    adaptive = cfg.get("adaptive")
+    scenarios = adaptive.get("scenarios") if isinstance(adaptive, Mapping) else None
+    for name, spec in (scenarios or {}).items():
+        if isinstance(spec, Mapping) and spec.get("sequence") == "file" and spec.get("path"):
+            found[f"adaptive.scenarios.{name}.path"] = str(spec["path"])
+    return found
+
+
+_DIGESTS: dict[tuple[str, int, int], str] = {}
+
+
+def file_digest(path: str | Path) -> str:
+    """SHA-256 of a file's content (64 hex digits), relative paths from the current
+    directory (where the jobs read them); ``"unreadable"`` if it cannot be read (the
+    validation names such a file first). Kept per (path, size, modification time)."""
+    full = Path(path).resolve()
+    try:
+        stat = full.stat()
+        key = (str(full), stat.st_size, stat.st_mtime_ns)
+        if key not in _DIGESTS:
+            digest = hashlib.sha256()
+            with full.open("rb") as handle:
+                for block in iter(lambda: handle.read(1 << 20), b""):
+                    digest.update(block)
+            _DIGESTS[key] = digest.hexdigest()
+        return _DIGESTS[key]
+    except OSError:
+        return "unreadable"
+
+
 def stage_hash(cfg: Mapping, stage: str) -> str:
     """Hash of the configuration sections a pipeline stage depends on.
 
@@ -103,10 +142,15 @@ def stage_hash(cfg: Mapping, stage: str) -> str:
     Returns
     -------
     str
-        16 hex digits (see :func:`config_hash`).
+        16 hex digits (see :func:`config_hash`). The files the stage's sections name
+        (:func:`named_files`) enter by their content (:func:`file_digest`): another screen
+        or seeing file under the same name gives another hash.
     """
     if stage == "all":
-        return config_hash(cfg)
+        files = named_files(cfg)
+        if not files:
+            return config_hash(cfg)
+        return config_hash({**cfg, "files": {k: file_digest(v) for k, v in files.items()}})
     try:
         sections = STAGE_SECTIONS[stage]
     except KeyError:
@@ -126,4 +170,11 @@ def stage_hash(cfg: Mapping, stage: str) -> str:
         section, key = dotted.split(".")
         if section in picked and isinstance(picked[section], Mapping):
             picked[section] = {k: v for k, v in picked[section].items() if k != key}
+    files = {
+        key: file_digest(path)
+        for key, path in named_files(cfg).items()
+        if key.partition(".")[0] in picked
+    }
+    if files:
+        picked["files"] = files
     return config_hash(picked)

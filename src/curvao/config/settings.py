@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from curvao.config.axes import stepped_values, sweep_axes
-from curvao.config.hashing import STAGE_SECTIONS, config_hash, stage_hash
+from curvao.config.hashing import STAGE_SECTIONS, file_digest, named_files, stage_hash
 from curvao.config.validate import validate_config
 
 __all__ = [
@@ -312,7 +312,11 @@ class Settings:
         Hash of the whole configuration (:func:`curvao.config.hashing.config_hash`).
     stage_hashes : mapping of str to str
         Hash of the sections each stage depends on, by stage
-        (:data:`curvao.config.hashing.STAGE_SECTIONS`).
+        (:data:`curvao.config.hashing.STAGE_SECTIONS`), with the content of the files
+        they name.
+    input_files : mapping of str to dict
+        The files the configuration names, by dotted key: ``path`` and ``sha256`` of the
+        content (:func:`curvao.config.hashing.file_digest`).
     """
 
     seed: int
@@ -331,6 +335,9 @@ class Settings:
     magnitude_scan: MagnitudeScanSettings | None
     config_hash: str = dataclasses.field(repr=False)
     stage_hashes: dict[str, str] = dataclasses.field(repr=False, compare=False)
+    input_files: dict[str, dict[str, str]] = dataclasses.field(
+        default_factory=dict, repr=False, compare=False
+    )
 
     def stage_hash(self, stage: str) -> str:
         """Hash of the configuration sections ``stage`` depends on (``"all"``: the whole)."""
@@ -497,6 +504,10 @@ def parse_settings(
             magnitudes=_floats(scan["magnitudes"]),
             zero_points=tuple(str(z) for z in scan["zero_points"]),
         ),
-        config_hash=config_hash(cfg),
+        config_hash=stage_hash(cfg, "all"),
         stage_hashes={stage: stage_hash(cfg, stage) for stage in STAGE_SECTIONS},
+        input_files={
+            key: {"path": path, "sha256": file_digest(path)}
+            for key, path in named_files(cfg).items()
+        },
     )

@@ -76,12 +76,22 @@ def provenance(settings: Settings, stage: str = "all") -> dict:
         sections the stage depends on, :func:`curvao.config.hashing.stage_hash`); and
         ``fft_backend`` (str, :func:`curvao.compute.fft.describe`: results agree across back ends
         only to float32 rounding), ``git_commit``, ``package_tree`` and ``cpu_model``
-        (:func:`curvao.store.origin.source_identity`), which older stores may lack.
+        (:func:`curvao.store.origin.source_identity`), which older stores may lack; where
+        the stage reads files the configuration names (a screen file, seeing files),
+        ``input_files``: their paths and the SHA-256 of their content.
     """
     from curvao.compute.fft import describe
+    from curvao.config.hashing import STAGE_SECTIONS
     from curvao.store.origin import source_identity
 
+    sections = {key.partition(".")[0] for key in STAGE_SECTIONS.get(stage, ())}
+    files = {
+        key: dict(entry)
+        for key, entry in settings.input_files.items()
+        if stage == "all" or key.partition(".")[0] in sections
+    }
     return {
+        **({"input_files": files} if files else {}),
         **source_identity(),
         "curvao_version": curvao.__version__,
         "config_hash": settings.config_hash,

@@ -161,6 +161,31 @@ def store_warnings(results: Path) -> list[str]:
     return lines
 
 
+#: The stores the report's figures are drawn from, with the captions' configuration.
+REPORT_STORES = ("sweep.zarr", "fits.zarr", "adaptive.zarr", "magnitude_scan.zarr")
+
+
+def stores_of_other_configuration(results: Path, stage_hashes: dict[str, str]) -> list[str]:
+    """The figure stores under ``results`` (:data:`REPORT_STORES`) whose stage hash is not
+    the one ``stage_hashes`` gives their stage: made with another configuration."""
+    import zarr
+
+    found = []
+    for name in REPORT_STORES:
+        path = results / name
+        if not path.is_dir():
+            continue
+        try:
+            attrs = zarr.open_group(str(path), mode="r").attrs
+            stage, stored = attrs.get("stage"), attrs.get("stage_hash")
+        except Exception as err:  # a damaged store: store_warnings names it
+            found.append(f"{path} (unreadable: {type(err).__name__})")
+            continue
+        if stage in stage_hashes and stored != stage_hashes[stage]:
+            found.append(f"{path} (config_hash {attrs.get('config_hash')})")
+    return found
+
+
 def on_start(workflow) -> None:
     """The Snakefile's ``onstart``: :func:`forward_signals_to_jobs`, :func:`settle_backups`."""
     forward_signals_to_jobs()
