@@ -107,9 +107,12 @@ def test_work_store_of_another_configuration_is_replaced(stores, tmp_path):
     settings = as_settings(cfg)
     work = tmp_path / "w.zarr"
     open_or_create_work_store(work, settings)
-    import zarr
+    from curvao.pipeline.sweep_store import RESULT_VARIABLES, write_task
 
-    zarr.open_group(str(work), mode="r+")["done"][0, 0, 0] = True
+    n_gain = settings.sweep.axes()[2].size
+    result = {name: np.full(n_gain, 0.5) for name in RESULT_VARIABLES}
+    result["diverged"] = np.zeros(n_gain, dtype=bool)
+    write_task(work, 0, 0, 0, result)
     assert open_or_create_work_store(work, settings).sum() == 1  # same config: kept
     other = as_settings({**cfg, "loop": {**cfg["loop"], "iterations": 150}})
     assert open_or_create_work_store(work, other).sum() == 0  # other config: afresh
@@ -171,3 +174,54 @@ def test_part_runs_cover_their_seeing_rows_only(stores, tmp_path, monkeypatch):
 def test_stage_shares_rank_the_stages():
     assert stage_shares({"mirror": 1.0, "fft_inverse": 3.0}) == "fft_inverse 75.0 %, mirror 25.0 %"
     assert stage_shares({}) == "nothing booked"
+
+
+def _chunk_of(work: Path, name: str, a: int, i: int, j: int) -> Path:
+    return work / name / "c" / str(a) / str(i) / str(j) / "0"
+
+
+@pytest.mark.parametrize("fault", ["deleted chunk", "changed value"])
+def test_a_damaged_finished_task_is_computed_again_not_sealed(stores, tmp_path, fault):
+    """A finished task whose chunk is deleted (it reads as NaN) or whose value is changed
+    no longer matches the digest recorded when it finished: sealing refuses it, and
+    resuming computes it again, to the values of an undamaged run."""
+    import zarr
+
+    cfg, root = stores
+    settings = as_settings(cfg)
+    work = tmp_path / "work.zarr"
+    assert run_full(cfg, root, work, n_workers=1).all()
+    ref = xr.open_zarr(work).load()
+    a, i, j = 0, 0, 1
+    if fault == "deleted chunk":
+        _chunk_of(work, "strehl", a, i, j).unlink()
+    else:
+        strehl = zarr.open_group(str(work), mode="r+")["strehl"]
+        strehl[a, i, j, 0] = float(strehl[a, i, j, 0]) * 0.5  # still a possible Strehl
+    with pytest.raises(RuntimeError, match=r"1 finished task\(s\) no longer hold"):
+        finalize(work, tmp_path / "sealed.zarr", settings)
+    assert not (tmp_path / "sealed.zarr").exists()
+    lines: list[str] = []
+    done = run_full(cfg, root, work, n_workers=1, report=lines.append)
+    assert done.all()
+    assert any("1 ready to run" in line for line in lines), lines  # only the damaged one
+    again = xr.open_zarr(work).load()
+    np.testing.assert_array_equal(again["strehl"].values, ref["strehl"].values)
+    final = finalize(work, tmp_path / "sealed.zarr", settings)
+    assert "task_digest" not in final
+
+
+def test_a_task_with_values_no_loop_gives_is_not_recorded(stores, tmp_path):
+    from curvao.pipeline.sweep_store import RESULT_VARIABLES, write_task
+
+    cfg, _ = stores
+    settings = as_settings(cfg)
+    work = tmp_path / "work.zarr"
+    open_or_create_work_store(work, settings)
+    n_gain = settings.sweep.axes()[2].size
+    result = {name: np.full(n_gain, 0.5) for name in RESULT_VARIABLES}
+    result["diverged"] = np.zeros(n_gain, dtype=bool)
+    result["strehl"] = np.full(n_gain, np.nan)
+    with pytest.raises(ValueError, match="values no loop can give"):
+        write_task(work, 0, 0, 0, result)
+    assert not xr.open_zarr(work)["done"].values.any()

@@ -236,6 +236,14 @@ def empty_sweep_dataset(
             "realisations > 0 run only a defocus window around the optimum, NaN elsewhere",
         },
     )
+    data["task_digest"] = (
+        DIMS[:3],
+        np.zeros(shape[:3], dtype=np.uint64),
+        {
+            "units": "1",
+            "long_name": "digest of a finished task's values (task_digest), 0 until it finishes",
+        },
+    )
     loop = settings.loop
     return xr.Dataset(
         data,
@@ -264,6 +272,46 @@ def _write_zarr(ds: xr.Dataset, path: Path, encoding: dict) -> None:
             "ignore", message="Consolidated metadata", category=zarr.errors.ZarrUserWarning
         )
         ds.to_zarr(str(path), mode="w", consolidated=True, encoding=encoding, zarr_format=3)
+
+
+def task_digest(result: dict[str, np.ndarray]) -> int:
+    """First 8 bytes of the SHA-256 of one task's values, as stored (all gains of
+    :data:`RESULT_VARIABLES`, each in its stored data type), as an unsigned integer; never 0."""
+    import hashlib
+
+    digest = hashlib.sha256()
+    for name, (_, _, dtype) in RESULT_VARIABLES.items():
+        digest.update(np.ascontiguousarray(np.asarray(result[name], dtype=dtype)).tobytes())
+    return int.from_bytes(digest.digest()[:8], "little") or 1
+
+
+def _physical(result: dict[str, np.ndarray]) -> bool:
+    """Values a loop can give: Strehl in [0, 1], rms and variance finite and >= 0."""
+    strehl = np.asarray(result["strehl"], dtype=float)
+    if not (np.all(np.isfinite(strehl)) and np.all((strehl >= 0) & (strehl <= 1 + 1e-9))):
+        return False
+    return all(
+        np.all(np.isfinite(v)) and np.all(np.asarray(v) >= 0)
+        for v in (result[n] for n in ("residual_rms", "turbulence_rms", "dm_phase_variance"))
+    )
+
+
+def damaged_tasks(path: str | Path) -> list[tuple[int, int, int]]:
+    """The tasks of a work store marked done whose values are not those they finished with
+    (their digest differs: a chunk changed, truncated or deleted) or are not a loop's
+    (:func:`_physical`), as (realisation, seeing, defocus) rows of the store."""
+    import zarr
+
+    group = zarr.open_group(str(path), mode="r")
+    done = np.asarray(group["done"][...])
+    recorded = np.asarray(group["task_digest"][...])
+    values = {name: np.asarray(group[name][...]) for name in RESULT_VARIABLES}
+    bad = []
+    for a, i, j in zip(*np.nonzero(done), strict=True):
+        result = {name: v[a, i, j] for name, v in values.items()}
+        if int(recorded[a, i, j]) != task_digest(result) or not _physical(result):
+            bad.append((int(a), int(i), int(j)))
+    return bad
 
 
 def open_or_create_work_store(
@@ -308,7 +356,20 @@ def open_or_create_work_store(
                 and attrs.get("seeing_indices") == seeing_part
                 and attrs.get("realization_indices") == reals
             ):
-                done = np.asarray(group["done"][...])
+                if "task_digest" not in group:
+                    raise ValueError("it records no task digests")
+                bad = damaged_tasks(path)
+                if bad:
+                    shown = ", ".join(map(str, bad[:8])) + (" ..." if len(bad) > 8 else "")
+                    log.warning(
+                        "%s: %d finished task(s) no longer hold the values they finished with "
+                        "(damaged chunks): %s; they run again",
+                        path, len(bad), shown,
+                    )  # fmt: skip
+                    flags = zarr.open_group(str(path), mode="r+")["done"]
+                    for a, i, j in bad:
+                        flags[a, i, j] = False
+                done = np.asarray(zarr.open_group(str(path), mode="r")["done"][...])
                 log.info("resuming %s: %d tasks already done", path, done.sum())
                 return done
             log.info("%s belongs to another configuration or part: starting afresh", path)
@@ -321,6 +382,7 @@ def open_or_create_work_store(
     n_gain = ds.sizes["gain"]
     encoding = {name: {"chunks": (1, 1, 1, n_gain)} for name in RESULT_VARIABLES}
     encoding["done"] = {"chunks": (1, 1, 1)}
+    encoding["task_digest"] = {"chunks": (1, 1, 1)}
     _write_zarr(ds, path, encoding)
     return np.zeros((len(reals), ds.sizes["seeing"], ds.sizes["defocus"]), dtype=bool)
 
@@ -334,15 +396,22 @@ def read_state(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
 
 
 def write_task(path: Path, a: int, i: int, j: int, result: dict[str, np.ndarray]) -> None:
-    """Write one task's values into its own chunks, then set its ``done`` flag.
+    """Write one task's values into its own chunks, their digest, then its ``done`` flag.
 
-    ``a`` and ``i`` are the store's realisation and seeing rows.
+    ``a`` and ``i`` are the store's realisation and seeing rows. Values no loop can give
+    (:func:`_physical`) are refused.
     """
     import zarr
 
+    if not _physical(result):
+        raise ValueError(
+            f"{path}: task ({a}, {i}, {j}) gave values no loop can give "
+            f"(Strehl {np.asarray(result['strehl']).tolist()}); not recorded"
+        )
     group = zarr.open_group(str(path), mode="r+")
     for name in RESULT_VARIABLES:
         group[name][a, i, j, :] = result[name]
+    group["task_digest"][a, i, j] = task_digest(result)
     group["done"][a, i, j] = True
 
 
@@ -361,7 +430,14 @@ def finalize(
     """
     from curvao.store.zarr_io import open_store, provenance, write_store
 
+    bad = damaged_tasks(work_path)
+    if bad:
+        raise RuntimeError(
+            f"{work_path}: {len(bad)} finished task(s) no longer hold the values they finished "
+            f"with (damaged chunks): {', '.join(map(str, bad[:8]))}; rerun: they are computed again"
+        )
     ds = xr.open_zarr(str(work_path), consolidated=False).load()
+    ds = ds.drop_vars("task_digest")
     reals = [int(r) for r in ds["realization"].values]
     todo, waiting = needed_tasks(
         ds["done"].values, ds["strehl"].values, reals, reference, rz.sweep_window(settings)
