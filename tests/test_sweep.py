@@ -14,7 +14,12 @@ from curvao.compute.lapclock import STAGES
 from curvao.config import load_config, parse_settings
 from curvao.pipeline.cluster import scheduler_address
 from curvao.pipeline.sweep import loop_summary, run_sweep, stage_shares
-from curvao.pipeline.sweep_store import finalize, open_or_create_work_store
+from curvao.pipeline.sweep_store import (
+    RESULT_VARIABLES,
+    finalize,
+    open_or_create_work_store,
+    write_task,
+)
 from paper_system import as_settings, paper_settings, write_system_and_bank
 
 REPO = Path(__file__).resolve().parents[1]
@@ -49,6 +54,15 @@ def test_divergence_criterion_uses_the_last_tenth():
     assert runaway["diverged"]
     assert loop_summary(fake_result(np.r_[np.full(99, 0.5), np.nan], turb), 1.0)["diverged"]
     assert runaway["dm_phase_variance"] == 1.0
+
+
+def plausible_task(settings, strehl: float = 0.5) -> dict[str, np.ndarray]:
+    """One task's values of the shape and kind a loop gives (all gains)."""
+    n_gain = settings.sweep.axes()[2].size
+    result = {name: np.full(n_gain, 0.5) for name in RESULT_VARIABLES}
+    result["diverged"] = np.zeros(n_gain, dtype=bool)
+    result["strehl"] = np.full(n_gain, strehl)
+    return result
 
 
 def run_full(cfg, root, work, **kw):
@@ -107,12 +121,7 @@ def test_work_store_of_another_configuration_is_replaced(stores, tmp_path):
     settings = as_settings(cfg)
     work = tmp_path / "w.zarr"
     open_or_create_work_store(work, settings)
-    from curvao.pipeline.sweep_store import RESULT_VARIABLES, write_task
-
-    n_gain = settings.sweep.axes()[2].size
-    result = {name: np.full(n_gain, 0.5) for name in RESULT_VARIABLES}
-    result["diverged"] = np.zeros(n_gain, dtype=bool)
-    write_task(work, 0, 0, 0, result)
+    write_task(work, 0, 0, 0, plausible_task(settings))
     assert open_or_create_work_store(work, settings).sum() == 1  # same config: kept
     other = as_settings({**cfg, "loop": {**cfg["loop"], "iterations": 150}})
     assert open_or_create_work_store(work, other).sum() == 0  # other config: afresh
@@ -212,16 +221,11 @@ def test_a_damaged_finished_task_is_computed_again_not_sealed(stores, tmp_path, 
 
 
 def test_a_task_with_values_no_loop_gives_is_not_recorded(stores, tmp_path):
-    from curvao.pipeline.sweep_store import RESULT_VARIABLES, write_task
-
     cfg, _ = stores
     settings = as_settings(cfg)
     work = tmp_path / "work.zarr"
     open_or_create_work_store(work, settings)
-    n_gain = settings.sweep.axes()[2].size
-    result = {name: np.full(n_gain, 0.5) for name in RESULT_VARIABLES}
-    result["diverged"] = np.zeros(n_gain, dtype=bool)
-    result["strehl"] = np.full(n_gain, np.nan)
-    with pytest.raises(ValueError, match="values no loop can give"):
-        write_task(work, 0, 0, 0, result)
+    for strehl in (np.nan, 1.5, -0.1):
+        with pytest.raises(ValueError, match="values no loop can give"):
+            write_task(work, 0, 0, 0, plausible_task(settings, strehl))
     assert not xr.open_zarr(work)["done"].values.any()
