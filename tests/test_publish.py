@@ -97,12 +97,86 @@ def test_stores_are_archived_and_a_fresh_workdir_resumes_from_them(kept_run):
     assert json.loads((dest / "ledger.json").read_text()) == ledger
 
 
+def _tiny_store(path: Path, value: float = 0.5) -> None:
+    import xarray as xr
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    ds = xr.Dataset({"strehl": ("seeing", np.full(3, value), {"units": "1", "long_name": "S"})})
+    write_store(ds, path)
+
+
+def _flip_a_value(store: Path) -> None:
+    """Change one array value in place (the checksums no longer match)."""
+    import zarr
+
+    group = zarr.open_group(str(store), mode="r+")
+    name = next(n for n, a in group.arrays() if a.dtype.kind == "f" and a.size)
+    array = group[name]
+    index = (0,) * array.ndim
+    array[index] = float(array[index]) + 0.25
+
+
+def test_a_damaged_kept_store_is_not_restored(tmp_path):
+    dest, work = tmp_path / "dest", tmp_path / "work"
+    keys = ["parts/sweep/realization_0/seeing_0.zarr", "parts/sweep/realization_0/seeing_1.zarr"]
+    for key in keys:
+        _tiny_store(dest / key)
+    _ledger(dest, {key: {} for key in keys})
+    _flip_a_value(dest / keys[1])
+    with pytest.raises(ValueError, match=r"seeing_1\.zarr.*git checkout"):
+        publish.restore(dest, work)
+    assert not (work / "results/sweep/realization_0/seeing_1.zarr").exists()
+
+
+@pytest.fixture(scope="module")
+def published_copy(tmp_path_factory) -> Path:
+    source = REPO / "published" / "paper"
+    if not (source / "ledger.json").exists():
+        pytest.skip("no published run")
+    copy = tmp_path_factory.mktemp("published") / "paper"
+    shutil.copytree(source, copy)
+    return copy
+
+
+def test_the_published_run_is_whole(published_copy, capsys):
+    assert publish.check_run(published_copy) == []
+    assert publish.main([str(published_copy), "--check"]) == 0
+    assert "whole" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(
+    "fault", ["part deleted", "store not in the ledger", "value altered", "manifest stale"]
+)
+def test_the_run_check_names_what_is_wrong(published_copy, tmp_path, fault, capsys):
+    run = tmp_path / "paper"
+    shutil.copytree(published_copy, run)
+    part = next(iter(sorted((run / "parts").rglob("seeing_*.zarr"))))
+    if fault == "part deleted":
+        shutil.rmtree(part)
+        expected = f"{part}: in ledger.json but missing"
+    elif fault == "store not in the ledger":
+        shutil.copytree(part, part.with_name("seeing_99.zarr"))
+        expected = "seeing_99.zarr: not in ledger.json"
+    elif fault == "value altered":
+        _flip_a_value(run / "fits.zarr")
+        expected = "fits.zarr"
+    else:
+        shutil.rmtree(run / "magnitude_scan.zarr")
+        ledger = json.loads((run / "ledger.json").read_text())
+        del ledger["magnitude_scan.zarr"]
+        (run / "ledger.json").write_text(json.dumps(ledger))
+        expected = "manifest.json: lists the stores"
+    problems = publish.check_run(run)
+    assert len(problems) == 1 and expected in problems[0], problems
+    assert publish.main([str(run), "--check"]) == 1
+    assert expected in capsys.readouterr().err
+
+
 def test_restore_makes_each_store_newer_than_the_ones_before(tmp_path):
     dest, work = tmp_path / "dest", tmp_path / "work"
     keys = ["parts/sweep/realization_0/seeing_0.zarr", "sweep.zarr", "fits.zarr", "k3.zarr"]
     for key in keys:
-        (dest / key).mkdir(parents=True)
-        (dest / key / "zarr.json").write_text("{}")
+        _tiny_store(dest / key)
     _ledger(dest, {key: {} for key in reversed(keys)})
     restored = publish.restore(dest, work)
     # parts first, then the final stores in the order they are made

@@ -34,6 +34,8 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
+from curvao.release.ledger import LEDGER, read_ledger, write_ledger
+
 __all__ = [
     "BUDGET_BYTES",
     "ROUNDING",
@@ -209,14 +211,13 @@ def compact_run(dest: str | os.PathLike) -> list[str]:
         f"{name}.zarr" for name in ROUNDING if (dest / f"{name}.zarr").exists()
         and compact_store(dest / f"{name}.zarr")
     ]  # fmt: skip
-    from curvao.release.publish import LEDGER, _read_ledger, _write_ledger
 
     if rewritten and (dest / LEDGER).exists():
-        ledger = _read_ledger(dest)
+        ledger = read_ledger(dest)
         for key in rewritten:
             if key in ledger:
                 ledger[key]["rounded_mantissa_bits"] = ROUNDING[key.removesuffix(".zarr")]
-        _write_ledger(dest, ledger)
+        write_ledger(dest, ledger)
     manifest_path = dest / "manifest.json"
     if manifest_path.exists():
         manifest = json.loads(manifest_path.read_text())

@@ -47,12 +47,21 @@ from curvao.config.loading import load_settings
 from curvao.config.settings import Settings
 from curvao.pipeline import realizations as rz
 from curvao.release.compact import compact_run
+from curvao.release.ledger import (
+    LEDGER,
+    check_one_physics,
+    check_run,
+    read_ledger,
+    store_damage,
+    write_ledger,
+)
 from curvao.store.origin import source_identity
 
 __all__ = [
     "FINAL_STORES",
     "archive",
     "check_one_physics",
+    "check_run",
     "final_targets",
     "part_targets",
     "restore",
@@ -62,7 +71,6 @@ __all__ = [
 
 #: Stores of a finished run that are published (system and bank rebuild in minutes).
 FINAL_STORES = ("sweep", "longexposure", "fits", "k3", "adaptive", "magnitude_scan")
-LEDGER = "ledger.json"
 
 
 def part_targets(settings: Settings) -> list[str]:
@@ -75,48 +83,6 @@ def part_targets(settings: Settings) -> list[str]:
         for r in range(rz.count(settings))
         for label in part_labels(settings)
     ]
-
-
-def _kept_stores(dest: Path) -> list[str]:
-    """The stores in a run directory (parts and final stores), relative to it."""
-    found = sorted(p.relative_to(dest).as_posix() for p in dest.glob("parts/*/*/*.zarr"))
-    return found + sorted(p.name for p in dest.glob("*.zarr"))
-
-
-def _read_ledger(dest: Path) -> dict[str, dict]:
-    """The run directory's ledger; ``{}`` for a new run (no ledger and no store yet).
-
-    Raises
-    ------
-    ValueError
-        If the ledger cannot be read or is not a mapping, or if it is missing beside
-        stores of the run: without it those stores would be remade, or trusted, blindly.
-    """
-    path = dest / LEDGER
-    if not path.exists():
-        kept = _kept_stores(dest)
-        if kept:
-            raise ValueError(
-                f"{path}: missing, but {dest} holds {len(kept)} stores of the run (e.g. "
-                f"{kept[0]}); restore the ledger from git (git checkout -- {path}), or delete "
-                "the stores to start the run anew"
-            )
-        return {}
-    try:
-        ledger = json.loads(path.read_text())
-    except (OSError, ValueError) as err:
-        raise ValueError(
-            f"{path}: cannot be read ({err}); restore it from git (git checkout -- {path})"
-        ) from None
-    if not isinstance(ledger, dict):
-        raise ValueError(f"{path}: not a ledger (a JSON object of stores)")
-    return ledger
-
-
-def _write_ledger(dest: Path, ledger: dict[str, dict]) -> None:
-    tmp = dest / f".{LEDGER}.tmp"
-    tmp.write_text(json.dumps(ledger, indent=1, sort_keys=True) + "\n")
-    tmp.replace(dest / LEDGER)
 
 
 def _benchmark_seconds(path: Path) -> float | None:
@@ -151,7 +117,7 @@ def archive(workdir: Path, dest: Path, targets: Sequence[str], kind: str = "part
     """
     from curvao.store.zarr_io import open_store
 
-    ledger = _read_ledger(dest)
+    ledger = read_ledger(dest)
     done = []
     for target in targets:
         src = workdir / target
@@ -173,7 +139,7 @@ def archive(workdir: Path, dest: Path, targets: Sequence[str], kind: str = "part
         _copy_store(src, dst)
         ledger[key] = entry
         done.append(target)
-    _write_ledger(dest, ledger)
+    write_ledger(dest, ledger)
     return done
 
 
@@ -181,8 +147,14 @@ def restore(dest: Path, workdir: Path) -> list[str]:
     """Copy the archived stores of ``dest`` into ``workdir/results`` (where missing): the
     parts first, then the final stores in the order of :data:`FINAL_STORES`, each newer
     than the rebuilt inputs and than the stores restored before it, so that Snakemake
-    keeps them."""
-    ledger = _read_ledger(dest)
+    keeps them. Each is verified against its checksums first.
+
+    Raises
+    ------
+    ValueError
+        For a kept store that does not verify (nothing is restored over it), naming it.
+    """
+    ledger = read_ledger(dest)
     parts = sorted(k for k in ledger if k.startswith("parts/"))
     finals = [f"{name}.zarr" for name in FINAL_STORES if f"{name}.zarr" in ledger]
     restored = []
@@ -192,6 +164,12 @@ def restore(dest: Path, workdir: Path) -> list[str]:
         target = workdir / "results" / rel
         if target.exists() or not (dest / key).exists():
             continue
+        found = store_damage(dest / key)
+        if found:
+            raise ValueError(
+                f"{found}; restore it from git (git checkout -- {dest / key}), or delete it "
+                f"and its entry in {dest / LEDGER} to remake it"
+            )
         target.parent.mkdir(parents=True, exist_ok=True)
         _copy_store(dest / key, target)
         stamp = max(stamp + 1e-3, time.time())
@@ -199,38 +177,6 @@ def restore(dest: Path, workdir: Path) -> list[str]:
             os.utime(path, (stamp, stamp))
         restored.append(str(target.relative_to(workdir)))
     return restored
-
-
-def check_one_physics(dest: Path, expected: str | None = None, allow_modified: bool = False) -> str:
-    """The one ``package_tree`` of every archived store; raise if there are several, if
-    any is unknown or (unless ``allow_modified``, for trying the tool out) made by
-    uncommitted code, or if it differs from ``expected`` (the running code's).
-
-    Raises
-    ------
-    ValueError
-        Naming the stores of each package tree.
-    """
-    trees: dict[str, list[str]] = {}
-    for key, entry in sorted(_read_ledger(dest).items()):
-        trees.setdefault(str(entry.get("package_tree")), []).append(key)
-    if expected is not None:
-        trees.setdefault(expected, [])
-    bad = [
-        t
-        for t in trees
-        if t in ("None", "unknown") or (t.endswith("+modified") and not allow_modified)
-    ]
-    if len(trees) > 1 or bad:
-        lines = [
-            f"  {tree}: {', '.join(keys) or '(the running code)'}" for tree, keys in trees.items()
-        ]
-        raise ValueError(
-            f"{dest}: the stores were made by more than one package tree, or by uncommitted "
-            "code; remake the stores of the others with one committed tree (delete them "
-            "from the ledger and the directory):\n" + "\n".join(lines)
-        )
-    return next(iter(trees), expected or "unknown")
 
 
 def write_manifest(
@@ -243,7 +189,7 @@ def write_manifest(
     (wall seconds of every job from its Snakemake benchmark file, by rule and wildcards;
     archived parts from the ledger), ``total_wall_s``, ``written_utc`` and ``open_with``.
     """
-    ledger = _read_ledger(dest)
+    ledger = read_ledger(dest)
     tree = check_one_physics(dest, allow_modified=allow_modified)
     walls: dict[str, float | None] = {}
     bench_dir = workdir / "logs" / "benchmarks"
@@ -398,7 +344,19 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--allow-modified", action="store_true", help="run uncommitted code (not publishable)"
     )
+    parser.add_argument(
+        "--check",
+        action="store_true",
+        help="only check the run directory as a whole (stores, ledger, manifest); exit 1 if "
+        "anything is wrong",
+    )
     args = parser.parse_args(argv)
+    if args.check:
+        problems = check_run(args.dest)
+        for line in problems:
+            print(f"curvao publish: {line}", file=sys.stderr)
+        print(f"{args.dest}: {'whole' if not problems else f'{len(problems)} problem(s)'}")
+        return 1 if problems else 0
     try:
         run(args.dest, args.workdir, args.cores, args.commit, args.until, args.allow_modified)
     except ValueError as err:  # a run directory, ledger or configuration it cannot use
