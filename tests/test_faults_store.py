@@ -475,3 +475,19 @@ def test_interrupted_sweep_stops_its_workers_and_resumes_to_the_same_store(prepa
         for p in (ours, theirs)
     ]
     assert sums[0] == sums[1]
+
+
+def test_a_rule_given_an_empty_input_store_stops_with_the_rebuild_command(tmp_path):
+    """An input store that is not readable at all (an empty directory, as a deleted
+    zarr.json leaves it) ends the rule with a message naming it and the command that
+    rebuilds it, not with a traceback."""
+    import logging
+
+    from curvao.workflow.rulescript import check_input_stores
+
+    empty = tmp_path / "results" / "fits.zarr"
+    empty.mkdir(parents=True)
+    with pytest.raises(SystemExit) as stop:
+        check_input_stores([str(empty)], logging.getLogger("test"))
+    message = str(stop.value)
+    assert str(empty) in message and "snakemake -j2 --force" in message

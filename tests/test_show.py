@@ -175,11 +175,18 @@ def test_cli_show_errors(tmp_path, capsys):
     assert "not found" in capsys.readouterr().err
     (tmp_path / "empty").mkdir()
     assert main(["show", str(tmp_path / "empty")]) == 2
-    assert "is not a curvao store" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "cannot be read as a curvao store" in err and "snakemake -j2 --force" in err
     plain = tmp_path / "plain.zarr"
     xr.Dataset({"a": ("x", np.arange(3.0))}).to_zarr(plain, zarr_format=3, consolidated=False)
     assert main(["show", str(plain)]) == 2
-    assert "is not a curvao store" in capsys.readouterr().err
+    assert "cannot be read as a curvao store" in capsys.readouterr().err
+    # an empty store of a published run: the way back is git, not snakemake
+    run = tmp_path / "run"
+    (run / "fits.zarr").mkdir(parents=True)
+    (run / "ledger.json").write_text("{}")
+    assert main(["show", str(run / "fits.zarr")]) == 2
+    assert f"git checkout -- {run / 'fits.zarr'}" in capsys.readouterr().err
 
 
 def test_cli_show_exit_status(paths, tmp_path):

@@ -111,7 +111,10 @@ def _open(path: Path) -> zarr.Group:
     try:
         return zarr.open_group(str(path), mode="r", use_consolidated=True)
     except (zarr.errors.BaseZarrError, KeyError, ValueError, OSError) as err:
-        raise ValueError(f"{path} is not a Zarr store with consolidated metadata: {err}") from err
+        raise ValueError(
+            f"{path} cannot be read as a Zarr store with consolidated metadata ({err}): it "
+            f"is damaged, or not a store. {rebuild_hint(path)}"
+        ) from err
 
 
 def _store_attrs(group: zarr.Group) -> dict:
@@ -174,7 +177,14 @@ def is_work_store(path: str | os.PathLike) -> bool:
 
 
 def rebuild_hint(path: str | os.PathLike) -> str:
-    """How to rebuild the store at ``path`` with the pipeline (one sentence)."""
+    """How to get the store at ``path`` back (one sentence): a store of a published run
+    (a directory with a ``ledger.json`` above it) from git; any other with the pipeline."""
+    full = Path(path).absolute()
+    if any((parent / "ledger.json").is_file() for parent in full.parents):
+        return (
+            f"It is a published store: restore it from git (git checkout -- {path}); "
+            "snakemake does not rebuild it."
+        )
     return (
         f"Rebuild it: snakemake -j2 --force {path} (with the --configfile/--config options "
         "of the run that made it), or delete it and run snakemake again."

@@ -39,6 +39,7 @@ import curvao
 from curvao.store.integrity import (
     CHECKSUMS_ATTR,
     check_store,
+    rebuild_hint,
     record_checksums,
 )
 
@@ -280,7 +281,8 @@ def open_store(path: str | os.PathLike, verify: bool = True) -> xr.Dataset:
         ds = xr.open_zarr(path, consolidated=CONSOLIDATED)
     except (zarr.errors.BaseZarrError, KeyError, ValueError, OSError) as err:
         raise ValueError(
-            f"{path} is not a curvao store (no Zarr group with consolidated metadata): {err}"
+            f"{path} cannot be read as a curvao store (no Zarr group with consolidated "
+            f"metadata: {err}): it is damaged, or not a store. {rebuild_hint(path)}"
         ) from err
     missing = [key for key in PROVENANCE_KEYS if key not in ds.attrs]
     if missing:

@@ -88,6 +88,9 @@ def check_input_stores(paths: list[str], log: logging.Logger) -> None:
             except StoreIntegrityError as err:
                 log.error("input store %s", err)
                 raise SystemExit(f"input store {err}") from None
+            except (OSError, ValueError) as err:  # not readable as a store at all
+                log.error("input store %s", err)
+                raise SystemExit(f"input store {err}") from None
 
 
 def rule_settings(smk):
