@@ -491,3 +491,15 @@ def test_a_rule_given_an_empty_input_store_stops_with_the_rebuild_command(tmp_pa
         check_input_stores([str(empty)], logging.getLogger("test"))
     message = str(stop.value)
     assert str(empty) in message and "snakemake -j2 --force" in message
+
+
+def test_snakemakes_unlock_advice_works_as_printed(tmp_path):
+    """Snakemake tells the user of a locked directory to run ``snakemake --unlock``
+    (without --cores); the workflow must parse for it."""
+    proc = subprocess.run(
+        [sys.executable, "-m", "snakemake", "--unlock", "--snakefile", str(REPO / "Snakefile"),
+         "--directory", str(tmp_path), "--configfile", str(REPO / "config" / "test.yaml")],
+        capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "Unlocked working directory" in proc.stdout + proc.stderr

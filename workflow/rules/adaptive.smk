@@ -64,7 +64,7 @@ rule k3:
         config_hash=HASH["k3"],
     log:
         "logs/k3.log",
-    threads: workflow.cores
+    threads: lambda wildcards: workflow.cores
     script:
         "../scripts/build_k3.py"
 
@@ -84,7 +84,7 @@ rule adaptive:
         config_hash=HASH["adaptive"],
     log:
         "logs/adaptive.log",
-    threads: workflow.cores
+    threads: lambda wildcards: workflow.cores
     script:
         "../scripts/run_adaptive.py"
 
@@ -104,7 +104,7 @@ rule magnitude_scan:
         "logs/magnitude_scan.log",
     benchmark:
         "logs/benchmarks/magnitude_scan.tsv"
-    threads: workflow.cores
+    threads: lambda wildcards: workflow.cores
     script:
         "../scripts/run_adaptive.py"
 

@@ -48,7 +48,7 @@ if SETTINGS.sweep.split == "seeing":
             realization="|".join(SWEEP_REALIZATIONS),
         log:
             "logs/sweep/realization_{realization}/seeing_{seeing}.log",
-        threads: workflow.cores
+        threads: lambda wildcards: workflow.cores
         script:
             "../scripts/run_sweep.py"
 
@@ -88,6 +88,6 @@ else:
             realization=None,
         log:
             "logs/sweep.log",
-        threads: workflow.cores
+        threads: lambda wildcards: workflow.cores
         script:
             "../scripts/run_sweep.py"
