@@ -503,3 +503,22 @@ def test_snakemakes_unlock_advice_works_as_printed(tmp_path):
     )  # fmt: skip
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert "Unlocked working directory" in proc.stdout + proc.stderr
+
+
+@pytest.mark.slow
+def test_jobs_and_workers_end_when_snakemake_is_killed(prepared, tmp_path):
+    """SIGKILL leaves Snakemake no chance to pass anything on; its sweep job sees it gone
+    and ends itself and its dask workers within seconds."""
+    overrides = tmp_path / "sweep.yaml"
+    overrides.write_text(SWEEP_OVERRIDES.format(iterations=400))
+    workdir = tmp_path / "run"
+    shutil.copytree(prepared, workdir, symlinks=True)
+    work = workdir / "results" / "work" / "sweep.zarr"
+    args = ("--configfile", str(TEST_CONFIG), str(overrides), "--", "results/sweep.zarr")
+    proc = _start(workdir, workdir / "killed.log", *args)
+    _wait_for(lambda: _done(work) > 0, 400, "a first sweep task")
+    assert len(_session(proc.pid)) > 3, "the sweep's workers were not found"
+    proc.kill()
+    proc.wait(timeout=5)
+    _wait_for(lambda: not _session(proc.pid), 30, "the job and its workers to end")
+    assert "snakemake (pid" in (workdir / "logs" / "sweep.log").read_text()

@@ -5,8 +5,9 @@ before NumPy (and its BLAS) or scipy.fft is first imported.
 
 :func:`prepare` also makes SIGTERM and SIGINT end the script as an exception would, so
 ``finally`` blocks run (a sweep closes its dask workers, a half-written store's temporary
-directory is removed), and checks every input store against its checksums before any
-computation.
+directory is removed), ends the job when the ``snakemake`` running it is gone
+(:func:`stop_with_snakemake`), and checks every input store against its checksums before
+any computation.
 """
 
 from __future__ import annotations
@@ -50,8 +51,56 @@ def prepare(smk, threads: int | None = None, echo: bool = False) -> logging.Logg
     logging.getLogger("distributed").setLevel(logging.WARNING)
     log = logging.getLogger("curvao")
     stop_on_signals()
+    stop_with_snakemake()
     check_input_stores([str(p) for p in smk.input], log)
     return log
+
+
+def _snakemake_process():
+    """The ``snakemake`` process this job descends from (psutil), or None."""
+    import psutil
+
+    try:
+        for parent in psutil.Process().parents():
+            # "python -m snakemake ..." or ".../bin/snakemake ...", not the shell that
+            # runs this script from .snakemake/scripts/
+            if any(Path(part).name == "snakemake" for part in parent.cmdline()[:3]):
+                return parent
+    except (psutil.Error, OSError):
+        return None
+    return None
+
+
+def stop_with_snakemake(poll_s: float = 2.0) -> None:
+    """End this job, and the processes it started (dask workers), when the ``snakemake``
+    that runs it is gone.
+
+    A ``snakemake`` killed outright (SIGKILL, an out-of-memory kill) cannot pass a signal
+    on, and its jobs would run on without anyone to collect them. A daemon thread looks
+    every ``poll_s`` seconds; once the process is gone it sends SIGTERM to this job's
+    descendants (SIGKILL to those left after a grace period) and to the job itself, which
+    then unwinds (:func:`stop_on_signals`).
+    """
+    import threading
+
+    parent = _snakemake_process()
+    if parent is None:
+        return
+
+    def watch() -> None:
+        import time
+
+        from curvao.workflow.snakehooks import terminate_descendants
+
+        while parent.is_running() and parent.status() != "zombie":
+            time.sleep(poll_s)
+        logging.getLogger("curvao").error(
+            "snakemake (pid %d) is gone: stopping this job and its workers", parent.pid
+        )
+        terminate_descendants()
+        os.kill(os.getpid(), signal.SIGTERM)
+
+    threading.Thread(target=watch, name="curvao-watch-snakemake", daemon=True).start()
 
 
 def _stop(signum: int, frame) -> None:

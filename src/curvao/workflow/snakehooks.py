@@ -38,7 +38,7 @@ GRACE_S = 10.0
 """Seconds a job has after SIGTERM before it is killed."""
 
 
-def _terminate_descendants(grace_s: float = GRACE_S) -> None:
+def terminate_descendants(grace_s: float = GRACE_S) -> None:
     """SIGTERM to every descendant process now, SIGKILL to those left after ``grace_s``."""
     import psutil
 
@@ -64,7 +64,7 @@ def forward_signals_to_jobs() -> None:
     """On SIGINT or SIGTERM, stop the running jobs, then do what was done before.
 
     Installs a handler for each signal that terminates every descendant of this process
-    (see ``_terminate_descendants``) and then calls the handler in place before (for
+    (see :func:`terminate_descendants`) and then calls the handler in place before (for
     Snakemake: raise ``KeyboardInterrupt``, or its own graceful exit on SIGTERM). Call it
     where Snakemake has installed its handlers, i.e. in ``onstart``. A signal that is
     ignored stays ignored.
@@ -75,7 +75,7 @@ def forward_signals_to_jobs() -> None:
             continue
 
         def handler(signum, frame, previous=previous):
-            _terminate_descendants()
+            terminate_descendants()
             if callable(previous):
                 previous(signum, frame)
             elif signum == signal.SIGINT:
