@@ -431,7 +431,7 @@ def test_screen_file_with_realisations_is_refused(small, tmp_path):
     assert "realizations.count" in message and "screen_file" in message
 
 
-def test_screen_file_checked_from_its_header(small, tmp_path):
+def test_screen_file_checked_from_its_header_and_data(small, tmp_path):
     small = _with(small, {"realizations": {"count": 1}})  # a file is one screen
     good = tmp_path / "screen.npy"
     np.save(good, np.zeros((64, 300), dtype=np.float32))
@@ -461,6 +461,10 @@ def test_screen_file_checked_from_its_header(small, tmp_path):
     np.save(tmp_path / "cut.npy", np.zeros((64, 300)))
     data = (tmp_path / "cut.npy").read_bytes()
     assert "truncated" in refused("cut.npy", data[: len(data) // 2])
+    # a file whose header is right and whose data is not: refused before any job too
+    bad = np.zeros((64, 300))
+    bad[10, 20] = np.nan
+    assert "NaN or infinite" in refused("nan.npy", bad)
 
 
 def test_screen_file_columns_set_the_run_length(small, tmp_path):

@@ -299,16 +299,19 @@ def _existing_file(key: str, value: str, base: Path) -> Path:
 
 
 def _check_screen_file(cfg: Mapping, base: Path) -> tuple[int, int] | None:
-    """Shape of the screen file from its ``.npy`` header (None without one)."""
+    """Shape of the screen file from its ``.npy`` header (None without one), its values
+    read and checked (finite) too."""
     value = cfg["atmosphere"]["screen_file"]
     if value is None:
         return None
     path = _existing_file("atmosphere.screen_file", value, base)
     min_shape = tuple(int(v) for v in cfg["atmosphere"]["screen_pixels"])
     try:
-        return screen_files.screen_file_shape(path, min_shape)
-    except ValueError as err:
+        shape = screen_files.screen_file_shape(path, min_shape)
+        screen_files.load_screen(path, min_shape)  # the data too: NaN, infinities
+    except (ValueError, OSError) as err:
         raise ConfigError(f"config key 'atmosphere.screen_file': {err}") from None
+    return shape
 
 
 def _check_seeing_files(cfg: Mapping, base: Path) -> None:
@@ -339,8 +342,8 @@ def validate_config(cfg: dict, base_dir: str | Path | None = None) -> dict:
 
     In order: no NaN or infinity in any numeric key; the JSON schema (types, ranges, no
     unknown keys); the cross-checks between keys (:func:`check_adaptive_config` for the
-    ``adaptive`` section); ``atmosphere.screen_file`` from its ``.npy`` header (the data
-    is not read); each Sec. 3 and Sec. 4 screen long enough for its run; every recorded
+    ``adaptive`` section); ``atmosphere.screen_file``, its ``.npy`` header and its values
+    (real and finite); each Sec. 3 and Sec. 4 screen long enough for its run; every recorded
     seeing file (``sequence: file``) read in full
     (:func:`curvao.atmosphere.seeing_files.read_seeing_file`,
     whose :class:`~curvao.atmosphere.seeing_files.SeeingFileWarning` repairs are reported here) and
