@@ -227,13 +227,40 @@ def test_make_fits_dataset_on_a_consistent_synthetic_case(settings):
     sweep["strehl"][7] = np.nan
     ds = make_fits_dataset(sweep, synthetic_longexposure(theta, seeing), settings)
     ds = ds.isel(realization=0)
-    keep = np.arange(22) != 7
+    edge = np.isclose(l_true, DEFOCUS[0]) | np.isclose(l_true, DEFOCUS[-1])
+    assert edge.any()  # the smallest seeing's optimum falls on the grid's first value
+    keep = (np.arange(22) != 7) & ~edge
     k_ref = np.sum(x[keep] * l_true[keep]) / np.sum(x[keep] ** 2)
     assert float(ds["k2"]) == pytest.approx(k_ref, rel=1e-12)
     assert float(ds["k2"]) == pytest.approx(0.6, abs=3 * float(ds["k2_uncertainty"]))
-    assert not ds["in_fit"][7] and ds["in_fit"].sum() == 21
+    assert not ds["in_fit"][7] and ds["in_fit"].sum() == keep.sum()
+    np.testing.assert_array_equal(ds["at_grid_edge"].values, edge & (np.arange(22) != 7))
     np.testing.assert_allclose(ds["defocus_eq4"], snap(float(ds["k2"]) * x, DEFOCUS))
     assert np.isnan(ds["strehl_eq4"][7])
+
+
+def test_an_optimum_on_the_edge_of_the_defocus_run_is_not_fitted(settings):
+    """l0 on the first or last defocus run is a bound, not an optimum: flagged and left out
+    of k2; where fewer than two interior points would remain, all are fitted and the store
+    says so."""
+    l_true = np.array([0.1, 0.4, 0.5, 0.7, 1.8])  # the first and last on the grid's ends
+    theta = _theta50_for(np.array([0.3, 0.4, 0.5, 0.7, 1.0]), settings, 0.7)
+    ds = make_fits_dataset(synthetic_sweep(l_true), synthetic_longexposure(theta), settings)
+    one = ds.isel(realization=0)
+    np.testing.assert_array_equal(one["at_grid_edge"], [True, False, False, False, True])
+    np.testing.assert_array_equal(one["in_fit"], [False, True, True, True, False])
+    assert float(one["k2"]) == pytest.approx(0.7, rel=1e-12)  # from the interior only
+    assert ds.attrs["edge_points"] == 2 and ds.attrs["edge_points_fitted"] == 0
+    # a window: the first and last defocus run at each seeing are its edges
+    windowed = synthetic_sweep(l_true)
+    windowed["strehl"][:, DEFOCUS > 1.0] = np.nan  # the sweep ran 0.1-1.0 m only
+    assert make_fits_dataset(windowed, synthetic_longexposure(theta), settings)[
+        "at_grid_edge"
+    ].values[0].tolist() == [True, False, False, False, True]
+    # every optimum on an edge: fitted all the same, and flagged
+    edges = np.array([0.1, 0.1, 1.8, 1.8, 1.8])
+    ds = make_fits_dataset(synthetic_sweep(edges), synthetic_longexposure(theta), settings)
+    assert ds["in_fit"].values.all() and ds.attrs["edge_points_fitted"] == 1
 
 
 def _write(ds: xr.Dataset, path: Path, settings: Settings, stage: str) -> xr.Dataset:

@@ -356,3 +356,16 @@ def test_the_paper_systems_grids_keep_the_roll_off():
     grids = fresnel_grids(settings)
     assert {d: n for d, n in grids.items() if d < 0.7} == want
     assert {n for d, n in grids.items() if d >= 0.7} == {384}
+
+
+def test_an_optimum_on_the_grid_edge_is_named_in_the_summary(settings):
+    sweep, fits, k3 = _stores()
+    edge = np.zeros((2, 3), bool)
+    edge[:, 2] = True  # l0 = 0.6 m at 1.2": the last defocus of the grid, in both
+    fits["at_grid_edge"] = (("realization", "seeing"), edge)
+    ds = IC.make_calibration_dataset(sweep, fits, k3, settings)
+    assert ds["l0_at_grid_edge"].values.tolist() == [0, 0, 2]
+    text = IC.summary_markdown(ds)
+    assert "on the edge of the defocus grid" in text and '1.20" (2 of 2)' in text
+    fits = fits.drop_vars("at_grid_edge")
+    assert "edge" not in IC.summary_markdown(IC.make_calibration_dataset(sweep, fits, k3, settings))

@@ -38,6 +38,7 @@ __all__ = [
     "LONGEXPOSURE_VARIABLES",
     "eq4_abscissa",
     "fit_through_origin",
+    "grid_edge_optimum",
     "make_fits_dataset",
     "reference_realization",
 ]
@@ -264,6 +265,8 @@ def make_fits_dataset(
     attrs.update(
         {
             "fit_points": int(ok.sum()),
+            "edge_points": int(ds["at_grid_edge"].values.sum()),
+            "edge_points_fitted": int(max(int(d.attrs["edge_points_fitted"]) for d in per)),
             "realizations": len(reals),
             "k2": k2,
             "k2_uncertainty": k2_err,
@@ -273,6 +276,22 @@ def make_fits_dataset(
     )
     ds.attrs = attrs
     return ds
+
+
+def grid_edge_optimum(sweep: xr.Dataset, l0: np.ndarray) -> np.ndarray:
+    """Per seeing: whether ``l0`` is the smallest or the largest defocus at which the sweep
+    has a finite Strehl there (the whole grid, or a realisation's window), so that the
+    optimum may lie beyond it; True also where only one defocus was run."""
+    strehl = np.asarray(sweep["strehl"].transpose("seeing", "defocus", "gain").values, float)
+    defocus = np.asarray(sweep["defocus"].values, dtype=float)
+    ran = np.isfinite(strehl).any(axis=2)  # (seeing, defocus)
+    edge = np.zeros(l0.shape, dtype=bool)
+    for i, row in enumerate(ran):
+        if not row.any() or not np.isfinite(l0[i]):
+            continue
+        first, last = defocus[row].min(), defocus[row].max()
+        edge[i] = bool(np.isclose(l0[i], first) or np.isclose(l0[i], last))
+    return edge
 
 
 def _fits_one(sweep: xr.Dataset, longexposure: xr.Dataset, settings: Settings, sweep_path, le_path):
@@ -286,9 +305,12 @@ def _fits_one(sweep: xr.Dataset, longexposure: xr.Dataset, settings: Settings, s
     xarray.Dataset
         ``l0``, ``g0``, ``strehl_optimum`` (seeing); ``constant_defocus`` (policy),
         ``strehl_constant``, ``gain_constant`` (policy, seeing); ``theta50`` (seeing)
-        [arcsec], ``eq4_abscissa`` (seeing) [m]; ``in_fit`` (seeing) bool; scalars ``k2``
-        and ``k2_uncertainty``; ``defocus_eq4_unsnapped`` = k2 x abscissa, ``defocus_eq4``
-        (snapped to the sweep grid), ``strehl_eq4`` and ``gain_eq4`` (seeing).
+        [arcsec], ``eq4_abscissa`` (seeing) [m]; ``in_fit`` and ``at_grid_edge`` (seeing)
+        bool (an optimum on the edge of the defocus run, :func:`grid_edge_optimum`, is left
+        out of the fit unless fewer than two points would remain; attribute
+        ``edge_points_fitted``); scalars ``k2`` and ``k2_uncertainty``;
+        ``defocus_eq4_unsnapped`` = k2 x abscissa, ``defocus_eq4`` (snapped to the sweep
+        grid), ``strehl_eq4`` and ``gain_eq4`` (seeing).
 
     Raises
     ------
@@ -311,12 +333,17 @@ def _fits_one(sweep: xr.Dataset, longexposure: xr.Dataset, settings: Settings, s
     l0 = opt["l0"].values
     theta50 = np.asarray(longexposure["theta50"].values, dtype=float)  # arcsec
     x = eq4_abscissa(theta50 * ARCSEC, lam_i, lam_s, focal_length, n_sub, diameter)
-    in_fit = np.isfinite(x) & np.isfinite(l0)
-    if in_fit.sum() < 2:
+    usable = np.isfinite(x) & np.isfinite(l0)
+    if usable.sum() < 2:
         raise ValueError(
-            f"{sweep_path}: only {int(in_fit.sum())} seeing value(s) have a finite Strehl "
+            f"{sweep_path}: only {int(usable.sum())} seeing value(s) have a finite Strehl "
             "optimum and theta50; the k2 fit needs at least 2 (is the sweep finished?)"
         )
+    at_edge = grid_edge_optimum(sweep, l0)
+    in_fit = usable & ~at_edge
+    edges_kept = int(in_fit.sum()) < 2
+    if edges_kept:  # a grid too narrow for any interior optimum: fitted, and flagged
+        in_fit = usable
     k2, k2_err = fit_through_origin(x[in_fit], l0[in_fit])
     curves = constant_defocus_curves(sweep, l0)
     grid = np.asarray(sweep["defocus"].values, dtype=float)
@@ -336,6 +363,13 @@ def _fits_one(sweep: xr.Dataset, longexposure: xr.Dataset, settings: Settings, s
             "Eq. 4 abscissa (lambda_I/lambda_S)^(1/5) f^2 sqrt(N) / D * theta50",
         ),
         in_fit=var("seeing", in_fit, "1", "point (eq4_abscissa, l0) used in the k2 fit"),
+        at_grid_edge=var(
+            "seeing",
+            at_edge,
+            "1",
+            "l0 on the first or last defocus the sweep ran at this seeing: a bound, not an "
+            "optimum (left out of the k2 fit unless fewer than 2 points remain)",
+        ),
         k2=var((), k2, "1", "Eq. 4 coefficient k2: least-squares slope of l0 vs eq4_abscissa"),
         k2_uncertainty=var(
             (), k2_err, "1", "standard error of k2 (residual scatter, n - 1 degrees of freedom)"
@@ -362,6 +396,7 @@ def _fits_one(sweep: xr.Dataset, longexposure: xr.Dataset, settings: Settings, s
             "science_wavelength_m": lam_i,
             "sensing_wavelength_m": lam_s,
             "fit_points": int(in_fit.sum()),
+            "edge_points_fitted": int(edges_kept),
             "k2": k2,
             "k2_uncertainty": k2_err,
         }

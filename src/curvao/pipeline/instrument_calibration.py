@@ -111,7 +111,8 @@ def make_calibration_dataset(
         Per seeing: ``theta50``, ``l0_eq4``, ``l0_bank``, ``l0_optimum`` and
         ``l0_optimum_spread``, ``g0``, ``strehl_optimum`` and its spread; per
         realisation: ``strehl_law`` and ``strehl_best_fixed`` (means over seeing),
-        ``best_fixed_defocus`` and ``strehl_gained``; scalars ``k2``, ``k3`` with
+        ``best_fixed_defocus`` and ``strehl_gained``; ``l0_at_grid_edge`` (seeing), the
+        realisations whose optimum lies on the edge of the defocus run; scalars ``k2``, ``k3`` with
         ``*_uncertainty`` and ``*_spread``, ``strehl_gained_mean`` and its spread.
         Attributes: the system (diameter, obstruction, N, rings, focal ratio,
         wavelengths) and the run's size.
@@ -215,6 +216,15 @@ def make_calibration_dataset(
             ),
         },
     )
+    if "at_grid_edge" in fits:  # optional: a fits store may not record it
+        edge = fits["at_grid_edge"].transpose("realization", "seeing").values.astype(bool)
+        ds["l0_at_grid_edge"] = _var(
+            "seeing",
+            edge.sum(axis=0).astype(np.int64),
+            "1",
+            "realisations whose optimum at this seeing lies on the edge of the defocus values "
+            "run (a bound: the grid should be widened)",
+        )
     for name, store in (("k2", fits), ("k3", k3)):
         for suffix, what in (
             ("", "pooled fit"),
@@ -311,6 +321,18 @@ def summary_markdown(ds: xr.Dataset) -> str:
         lines.append(
             "* Strehl gained over the best fixed defocus: not available (no realisation's "
             "sweep holds the whole grid; widen realizations.sweep_window)"
+        )
+    if "l0_at_grid_edge" in ds and int(ds["l0_at_grid_edge"].sum()):
+        at = [
+            f'{float(ds["seeing"][i]):.2f}" ({int(n)} of {n_all})'
+            for i, n in enumerate(ds["l0_at_grid_edge"].values)
+            if n
+        ]
+        lines.append(
+            "* **The optimum lies on the edge of the defocus grid** at "
+            + ", ".join(at)
+            + ": there it is a bound, not an optimum, and it is left out of the k2 fit. "
+            "Widen sweep.defocus_m (and bank.defocus_m) to hold it, and run again."
         )
     lines += [
         "",
