@@ -74,3 +74,36 @@ def test_a_changed_screen_reruns_the_system_and_is_recorded(with_screen, tmp_pat
     proc = _snakemake(work, "-n", target, *config)
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "rule system:" in proc.stdout + proc.stderr, proc.stdout[-3000:]
+
+
+def test_a_scheduler_that_does_not_answer_is_named_not_a_traceback(monkeypatch):
+    from curvao.config import ConfigError
+    from curvao.pipeline import cluster
+
+    monkeypatch.setattr(cluster, "CONNECT_TIMEOUT_S", 2.0)
+    with pytest.raises(ConfigError, match=r"sweep\.scheduler_address.*127\.0\.0\.1:9"):
+        cluster.make_client(1, "tcp://127.0.0.1:9")
+
+
+def test_a_rule_script_ends_a_users_error_without_a_traceback(tmp_path):
+    script = tmp_path / "rule.py"
+    script.write_text(
+        "import logging\n"
+        "from curvao.workflow.rulescript import report_user_errors\n"
+        "from curvao.config import ConfigError\n"
+        "report_user_errors(logging.getLogger('curvao'))\n"
+        "raise ConfigError(\"config key 'sweep.scheduler_address': no scheduler\")\n"
+    )
+    done = subprocess.run([sys.executable, str(script)], capture_output=True, text=True)
+    assert done.returncode == 1
+    assert "Traceback" not in done.stderr
+    assert "curvao: error: config key 'sweep.scheduler_address'" in done.stderr
+    # any other error keeps its traceback
+    script.write_text(
+        "import logging\n"
+        "from curvao.workflow.rulescript import report_user_errors\n"
+        "report_user_errors(logging.getLogger('curvao'))\n"
+        "raise KeyError('a bug')\n"
+    )
+    done = subprocess.run([sys.executable, str(script)], capture_output=True, text=True)
+    assert done.returncode == 1 and "Traceback" in done.stderr

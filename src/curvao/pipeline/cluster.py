@@ -63,6 +63,9 @@ QUIET = {
 tasks, so housekeeping every second or so is enough."""
 
 LOOPBACK = "127.0.0.1"
+
+#: Seconds a client waits for the scheduler of ``sweep.scheduler_address`` to answer.
+CONNECT_TIMEOUT_S = 60.0
 """The only address a LocalCluster of :func:`make_client` listens on."""
 
 TLS_SCHEMES = ("tls", "wss")
@@ -248,7 +251,8 @@ def make_client(
     Raises
     ------
     ConfigError
-        If ``address`` and ``security`` do not go together (:func:`check_scheme`).
+        If ``address`` and ``security`` do not go together (:func:`check_scheme`), or no
+        scheduler answers at ``address`` within :data:`CONNECT_TIMEOUT_S`.
     """
     import dask
     from dask.distributed import Client, LocalCluster
@@ -266,7 +270,15 @@ def make_client(
                 address,
             )
         log.info("using the dask scheduler at %s", address)
-        return Client(address, security=security, timeout=60), None
+        try:
+            return Client(address, security=security, timeout=CONNECT_TIMEOUT_S), None
+        except (OSError, TimeoutError) as err:
+            raise ConfigError(
+                f"config key 'sweep.scheduler_address' (or DASK_SCHEDULER_ADDRESS): no dask "
+                f"scheduler answered at {address!r} within {CONNECT_TIMEOUT_S:g} s "
+                f"({type(err).__name__}: {err}); start it there, or leave the key null for "
+                "a cluster on this machine"
+            ) from None
     # None unsets a variable of the nanny's pre-spawn environment (see module docstring);
     # the nannies hand the settings in force here to the worker processes they start
     settings = {"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None, **QUIET}

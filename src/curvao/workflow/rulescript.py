@@ -52,8 +52,29 @@ def prepare(smk, threads: int | None = None, echo: bool = False) -> logging.Logg
     log = logging.getLogger("curvao")
     stop_on_signals()
     stop_with_snakemake()
+    report_user_errors(log)
     check_input_stores([str(p) for p in smk.input], log)
     return log
+
+
+def report_user_errors(log: logging.Logger) -> None:
+    """End the script on an error of the user's making (a configuration that fails only
+    here, a damaged store: :class:`curvao.config.ConfigError`,
+    :class:`curvao.store.integrity.StoreIntegrityError`) with its message in the rule's log
+    and on stderr, exit status 1, and no traceback; any other error keeps its traceback."""
+    previous = sys.excepthook
+
+    def hook(kind, error, trace) -> None:
+        from curvao.config.messages import ConfigError
+        from curvao.store.integrity import StoreIntegrityError
+
+        if issubclass(kind, ConfigError | StoreIntegrityError):
+            log.error("%s", error)
+            print(f"curvao: error: {error}", file=sys.stderr)
+            return  # the interpreter then exits with status 1
+        previous(kind, error, trace)
+
+    sys.excepthook = hook
 
 
 def _snakemake_process():
