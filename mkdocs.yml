@@ -69,6 +69,7 @@ plugins:
               - docs/extensions/sphinx_roles.py:SphinxRoles
             scoped_crossrefs: true
             show_if_no_docstring: true
+            filters: ["!^_[^_]", "!^__all__$"]
             docstring_style: numpy
             show_source: false
             show_root_heading: true

@@ -285,7 +285,7 @@ def task_digest(result: dict[str, np.ndarray]) -> int:
     return int.from_bytes(digest.digest()[:8], "little") or 1
 
 
-def _physical(result: dict[str, np.ndarray]) -> bool:
+def possible_result(result: dict[str, np.ndarray]) -> bool:
     """Values a loop can give: Strehl in [0, 1], rms and variance finite and >= 0."""
     strehl = np.asarray(result["strehl"], dtype=float)
     if not (np.all(np.isfinite(strehl)) and np.all((strehl >= 0) & (strehl <= 1 + 1e-9))):
@@ -299,7 +299,7 @@ def _physical(result: dict[str, np.ndarray]) -> bool:
 def damaged_tasks(path: str | Path) -> list[tuple[int, int, int]]:
     """The tasks of a work store marked done whose values are not those they finished with
     (their digest differs: a chunk changed, truncated or deleted) or are not a loop's
-    (:func:`_physical`), as (realisation, seeing, defocus) rows of the store."""
+    (:func:`possible_result`), as (realisation, seeing, defocus) rows of the store."""
     import zarr
 
     group = zarr.open_group(str(path), mode="r")
@@ -309,7 +309,7 @@ def damaged_tasks(path: str | Path) -> list[tuple[int, int, int]]:
     bad = []
     for a, i, j in zip(*np.nonzero(done), strict=True):
         result = {name: v[a, i, j] for name, v in values.items()}
-        if int(recorded[a, i, j]) != task_digest(result) or not _physical(result):
+        if int(recorded[a, i, j]) != task_digest(result) or not possible_result(result):
             bad.append((int(a), int(i), int(j)))
     return bad
 
@@ -399,11 +399,11 @@ def write_task(path: Path, a: int, i: int, j: int, result: dict[str, np.ndarray]
     """Write one task's values into its own chunks, their digest, then its ``done`` flag.
 
     ``a`` and ``i`` are the store's realisation and seeing rows. Values no loop can give
-    (:func:`_physical`) are refused.
+    (:func:`possible_result`) are refused.
     """
     import zarr
 
-    if not _physical(result):
+    if not possible_result(result):
         raise ValueError(
             f"{path}: task ({a}, {i}, {j}) gave values no loop can give "
             f"(Strehl {np.asarray(result['strehl']).tolist()}); not recorded"
