@@ -324,14 +324,16 @@ def sweep(
     calibration: xr.Dataset | None = None,
     iterations: int | None = None,
     realization: int = 0,
-    abort_ratio: float | None = 3.0,
+    abort_ratio: float | None = None,
     progress: Callable[[str], None] | None = None,
 ) -> xr.Dataset:
     """Closed loops over a seeing x defocus x gain grid, as the Sec. 3 sweep does.
 
     The loops of one (seeing, defocus) run in lockstep over the gains
     (:func:`curvao.pipeline.loop_runs.run_loops`): each has the numbers
-    :func:`closed_loop` would give it. Diverged loops stop early (``abort_ratio``).
+    :func:`closed_loop` would give it. A loop whose residual stays above ``abort_ratio``
+    times the turbulence stops early, as in the pipeline's sweep (default
+    ``sweep.abort_ratio``); ``progress`` is called with a line per (seeing, defocus).
 
     Returns
     -------
@@ -345,6 +347,8 @@ def sweep(
     strehl = np.full((len(seeing), len(defocus), len(gains)), np.nan)
     rms = np.full_like(strehl, np.nan)
     looped = for_realization(system, realization)
+    if abort_ratio is None:
+        abort_ratio = system.settings.sweep.abort_ratio
     for j, distance in enumerate(defocus):
         cmat = _matrix_at(system, distance, calibration)
         sensor = looped.sensor(distance)
