@@ -55,8 +55,36 @@ def test_variance_forms_are_the_two_definitions_of_the_mirror_phase_variance():
     for q in (pupil_q, grid_q):
         np.testing.assert_allclose(q, q.T, rtol=0, atol=1e-9 * np.abs(q).max())
         assert np.linalg.eigvalsh(q).min() > -1e-9 * np.abs(q).max()
-    with pytest.raises(ValueError, match="grid, pupil"):
+    with pytest.raises(ValueError, match="grid, pupil, higher_order"):
         variance_form(ppv, "annulus", m * m)
+
+
+def test_the_higher_order_variance_is_the_tilt_removed_variance_of_the_phase():
+    """V^T Q V for "higher_order" against a least-squares fit of piston, tip and tilt to the
+    phase itself: the residual's mean square; and zero for a mirror shape that is a tilt."""
+    system = paper_system()
+    m = paper_config()["dm"]["influence_pixels"]
+    ppv = system.phase_per_volt()
+    n = system.pupil.shape[0]
+    iy, ix = np.nonzero(system.pupil)
+    xy = np.vstack([(ix - n // 2) * system.dx, (iy - n // 2) * system.dx])
+    q = variance_form(ppv, "higher_order", m * m, pupil_xy=xy)
+    volts = np.random.default_rng(5).normal(scale=2.0, size=system.n_act)
+    phase = mirror_phase(volts, ppv).astype(np.float64)
+    basis = np.vstack([np.ones(phase.size), xy]).T
+    fit, *_ = np.linalg.lstsq(basis, phase, rcond=None)
+    residual = phase - basis @ fit
+    assert volts @ q @ volts == pytest.approx(np.mean(residual**2), rel=1e-8)
+    assert volts @ q @ volts < float(phase_variance(phase))
+    # the voltages whose mirror phase is closest to a pure x tilt: the form sees only
+    # what the fit of that tilt leaves
+    tilt_volts, *_ = np.linalg.lstsq(ppv.T.astype(np.float64), xy[0], rcond=None)
+    tilt_phase = mirror_phase(tilt_volts, ppv).astype(np.float64)
+    left = tilt_phase - basis @ np.linalg.lstsq(basis, tilt_phase, rcond=None)[0]
+    assert tilt_volts @ q @ tilt_volts == pytest.approx(np.mean(left**2), rel=1e-6)
+    assert tilt_volts @ q @ tilt_volts < 1e-2 * float(phase_variance(tilt_phase))
+    with pytest.raises(ValueError, match="coordinates"):
+        variance_form(ppv, "higher_order", m * m)
 
 
 def test_windowed_mean_matches_a_direct_loop():

@@ -100,7 +100,8 @@ adaptive:                      # Sec. 4: the defocus adjusted during the loop (k
   iterations_per_seeing: 1000  # Sec. 4: the screen is rescaled to the next seeing every 5 s = 1000 iterations
   phase_variance: grid         # sigma_phi^2 of Eq. 5 (k3 and the controller): grid = the paper's, sum of phi^2
                                #   over the 237 x 237 influence-function grid / 237^2, piston kept; pupil =
-                               #   variance over the pupil pixels, piston removed (curvao.control.defocus_control)
+                               #   variance over the pupil pixels, piston removed; higher_order = the same
+                               #   with tip and tilt removed too (not the paper's) (curvao.control.defocus_control)
   controller:                  # Sec. 4: the in-loop defocus adjustment (curvao.control.defocus_control.DefocusController)
     start: 300                 # Sec. 4: first adjustment before iteration 300
     period: 4                  # Sec. 4: then every 4th iteration

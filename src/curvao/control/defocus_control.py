@@ -40,10 +40,15 @@ def phase_variance(phase: np.ndarray) -> np.ndarray:
 
 #: Definitions of the mirror-phase variance sigma_phi^2 that Eq. 5 reads
 #: (``adaptive.phase_variance``, :func:`variance_form`).
-PHASE_VARIANCES = ("grid", "pupil")
+PHASE_VARIANCES = ("grid", "pupil", "higher_order")
 
 
-def variance_form(phase_per_volt: np.ndarray, definition: str, grid_points: int) -> np.ndarray:
+def variance_form(
+    phase_per_volt: np.ndarray,
+    definition: str,
+    grid_points: int,
+    pupil_xy: np.ndarray | None = None,
+) -> np.ndarray:
     """The mirror-phase variance as a quadratic form of the voltages, ``sigma^2 = V^T Q V``.
 
     Parameters
@@ -55,10 +60,16 @@ def variance_form(phase_per_volt: np.ndarray, definition: str, grid_points: int)
         ``"grid"``: the paper's Sec. 4 definition, the sum of ``phi^2`` over the ``M x M``
         points of the influence functions' grid divided by ``M^2``, piston kept;
         ``"pupil"``: the variance of ``phi`` over the pupil pixels, piston removed
-        (what :func:`phase_variance` gives of the phase).
+        (what :func:`phase_variance` gives of the phase); ``"higher_order"``: the same
+        with tip and tilt removed too (least squares over the pupil pixels), the part of
+        the variance that one screen's tip-tilt does not dominate (Noll's
+        ``0.134 (D / r0)^(5/3)`` on a disc for Kolmogorov turbulence, against 1.03 with
+        the tilts).
     grid_points : int
         ``M^2``, the points of the influence functions' grid (``dm.influence_pixels``
         squared).
+    pupil_xy : ndarray, shape (2, n_pupil), optional
+        Coordinates of the pupil pixels [m] (any origin); needed by ``"higher_order"``.
 
     Returns
     -------
@@ -72,6 +83,16 @@ def variance_form(phase_per_volt: np.ndarray, definition: str, grid_points: int)
         n = a.shape[1]
         total = a.sum(axis=1)
         return a @ a.T / n - np.outer(total, total) / float(n) ** 2
+    if definition == "higher_order":
+        if pupil_xy is None:
+            raise ValueError("the higher-order variance needs the pupil pixels' coordinates")
+        n = a.shape[1]
+        basis = np.vstack([np.ones(n), np.asarray(pupil_xy, dtype=np.float64)])  # (3, n)
+        if basis.shape != (3, n):
+            raise ValueError(f"pupil_xy must have shape (2, {n}), got {np.shape(pupil_xy)}")
+        # A (1 - P) A^T / n with P the projection onto piston, tip and tilt
+        ab = a @ basis.T
+        return (a @ a.T - ab @ np.linalg.solve(basis @ basis.T, ab.T)) / n
     raise ValueError(
         f"phase variance definition {definition!r}: allowed are {', '.join(PHASE_VARIANCES)}"
     )

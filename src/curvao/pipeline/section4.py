@@ -171,8 +171,11 @@ def eq5_variance_form(system: System) -> np.ndarray:
     """``Q`` of the configured mirror-phase variance ``V^T Q V`` of Eq. 5 [rad^2 V^-2]
     (``adaptive.phase_variance``, :func:`curvao.control.defocus_control.variance_form`)."""
     settings = system.settings
+    n = system.pupil.shape[0]
+    iy, ix = np.nonzero(system.pupil)  # the order of the pupil pixels of phase_per_volt
     return variance_form(
         system.phase_per_volt(),
         settings.adaptive.phase_variance,
         settings.dm.influence_pixels**2,
+        pupil_xy=np.vstack([(ix - n // 2) * system.dx, (iy - n // 2) * system.dx]),
     )
