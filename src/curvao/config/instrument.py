@@ -37,6 +37,7 @@ from curvao.config.section4_checks import required_screen_columns
 from curvao.config.validate import subaperture_area_error
 from curvao.optics.pupil import near_square_rings
 from curvao.optics.seeing_limited import kolmogorov_theta50
+from curvao.pipeline.defocus_law import eq4_abscissa
 from curvao.units import ARCSEC, seeing_to_r0
 
 __all__ = ["K2_TYPICAL", "instrument_config", "instrument_yaml", "predicted_l0"]
@@ -59,7 +60,7 @@ def predicted_l0(cfg: dict, seeing_arcsec: float, k2: float = K2_TYPICAL) -> flo
     theta50 = kolmogorov_theta50(lam_i, r0, d, float(tel["obstruction_m"]))
     focal = float(tel["focal_ratio"]) * d
     n_sub = sum(int(k) for k in wfs["rings"])
-    return k2 * (lam_i / lam_s) ** 0.2 * focal**2 * math.sqrt(n_sub) / d * theta50
+    return k2 * float(eq4_abscissa(theta50, lam_i, lam_s, focal, n_sub, d))
 
 
 def _nice_step(value: float) -> float:
