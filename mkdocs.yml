@@ -31,6 +31,7 @@ nav:
   - Getting started: getting-started.md
   - Tutorial: tutorial/tutorial.ipynb
   - Configuration: configuration.md
+  - Configuration reference: config-reference.md
   - Physics choices: physics.md
   - Data products: data-products.md
   - Reproduction: reproduction.md

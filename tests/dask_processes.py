@@ -24,8 +24,8 @@ from types import SimpleNamespace
 import xarray as xr
 
 from curvao.config import Settings
-from curvao.pipeline.sweep import run_sweep
-from curvao.pipeline.sweep_store import finalize, store_hash
+from curvao.pipeline.sweep.store import finalize, store_hash
+from curvao.pipeline.sweep.tasks import run_sweep
 from paper_system import as_settings
 
 STARTUP_S = 30  # limit for the scheduler file and for the workers to connect

@@ -38,7 +38,7 @@ def paper_system() -> System:
 
 def write_system_and_bank(cfg: Mapping | Settings, root: Path) -> System:
     """Build the system and the command-matrix bank of ``cfg`` into ``root`` (two stores)."""
-    from curvao.control.bank import write_system_and_bank as write
+    from curvao.pipeline.runner.tasks import write_system_and_bank as write
 
     return write(as_settings(cfg), root)
 

@@ -82,7 +82,7 @@ def test_irregular_night_is_read_with_one_warning_per_irregularity():
         assert str(path) in str(w.message)
 
 
-def test_user_reported_repeated_stamp_is_averaged(tmp_path):
+def test_repeated_stamp_deep_in_a_night_is_averaged(tmp_path):
     # a night with 01:26:30 twice (0.57" and 0.61") at lines 67 and 68
     lines = [f"2010 05 12 01 {m:02d} 30 0.50" for m in range(26)]
     lines += ["2010 05 12 01 26 30 0.57", "2010 05 12 01 26 30 0.61"]

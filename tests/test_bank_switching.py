@@ -12,8 +12,8 @@ from __future__ import annotations
 import numpy as np
 
 from curvao.control.loop import run_closed_loop
-from curvao.pipeline.loop_runs import turbulence_sequence
-from curvao.wfs.photons import photon_noise
+from curvao.pipeline.runner.loop_runs import turbulence_sequence
+from curvao.system import photon_noise
 from paper_system import paper_bank_entry, paper_system
 
 SEGMENT = 150  # iterations at each defocus (0.15 s at the sweep's 1 kHz)

@@ -9,7 +9,7 @@ import pytest
 
 from curvao import bench
 from curvao.compute.fft import FFTProbe
-from curvao.pipeline.loop_runs import run_loop, run_loops
+from curvao.pipeline.runner.loop_runs import run_loop, run_loops
 from paper_system import paper_bank_entry, paper_system
 
 

@@ -76,7 +76,7 @@ def test_realization_is_the_sweeps_loop_on_that_screen(tmp_path, capsys):
     its noise stream): the same Strehl as :func:`run_loops` there, and not realisation 0's."""
     from curvao.config import load_settings
     from curvao.control.bank import make_bank_entry
-    from curvao.pipeline.loop_runs import run_loops
+    from curvao.pipeline.runner.loop_runs import run_loops
     from curvao.system import System, for_realization, make_system_dataset
 
     point = ["--seeing", "0.8", "--defocus", "1.0", "--gain", "0.4", "--iterations", "40"]

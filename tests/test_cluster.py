@@ -1,4 +1,5 @@
-"""The LocalCluster of :func:`curvao.pipeline.cluster.make_client`: its workers' environment and
+"""The LocalCluster of :func:`curvao.pipeline.runner.cluster.make_client`: its workers' environment
+and
 settings."""
 
 from __future__ import annotations
@@ -7,7 +8,7 @@ import os
 
 import pytest
 
-from curvao.pipeline.cluster import QUIET, make_client
+from curvao.pipeline.runner.cluster import QUIET, make_client
 
 
 def _worker_environment() -> dict[str, str | None]:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import json
 from pathlib import Path
 
 import jsonschema
@@ -11,7 +12,8 @@ import pytest
 import yaml
 
 from curvao import config as C
-from curvao.config import loading
+from curvao.config import loading, reference
+from curvao.config.sections.root import Settings, section_class
 
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT = REPO / "config" / "config.yaml"
@@ -306,3 +308,38 @@ def test_sweep_gain_out_of_range():
         C.load_config(
             DEFAULT, overrides={"sweep": {"gain": {"start": 0.1, "stop": 2.5, "step": 0.1}}}
         )
+
+
+def test_generated_files_follow_the_model():
+    # The default file, the JSON schema file and the reference page are written from the
+    # model by `python -m curvao.config.reference`; none may differ from it.
+    assert reference.stale_files(REPO) == []
+
+
+def test_defaults_are_the_default_file(default_cfg):
+    # load_config starts from the model's defaults; the file a user reads says the same,
+    # with the same types (1 and 1.0 hash differently).
+    as_read = yaml.safe_load(DEFAULT.read_text(encoding="utf-8"))
+    as_model = reference.default_config()
+    assert json.dumps(as_read, sort_keys=True) == json.dumps(as_model, sort_keys=True)
+    assert json.dumps(default_cfg, sort_keys=True) == json.dumps(as_model, sort_keys=True)
+
+
+def test_a_key_of_the_model_is_a_key_of_the_schema_and_the_page():
+    # every field of every section appears in the schema and on the reference page
+    page = (REPO / reference.REFERENCE_PAGE).read_text(encoding="utf-8")
+    schema = C.load_schema()
+    for path, _ in _model_leaves(Settings, ()):
+        node = schema
+        for part in path:
+            node = node["properties"][part]
+        assert f"`{'.'.join(path)}`" in page, path
+
+
+def _model_leaves(model, prefix):
+    for name, info in model.model_fields.items():
+        section = section_class(info)
+        if section is not None:
+            yield from _model_leaves(section, (*prefix, name))
+        else:
+            yield (*prefix, name), info

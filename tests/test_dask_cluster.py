@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from curvao.config import load_config
-from curvao.pipeline.sweep import run_sweep
+from curvao.pipeline.sweep.tasks import run_sweep
 from dask_processes import assert_matches_local_run, running_cluster
 from paper_system import as_settings, write_system_and_bank
 

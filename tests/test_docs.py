@@ -166,18 +166,42 @@ HISTORY_WORDS = {
     "issue #": re.compile(r"#\d+\b"),
     "issue target": re.compile(r"\bissue'?s? (target|goal)s?\b", re.IGNORECASE),
     "speed issue": re.compile(r"\bspeed issue\b", re.IGNORECASE),
+    "any more": re.compile(r"\bany ?more\b", re.IGNORECASE),
 }
+# In code, "session" (a pytest fixture scope, a process session) and "helper" (a helper
+# function) are technical words; the rest holds there too.
+CODE_HISTORY_WORDS = {k: v for k, v in HISTORY_WORDS.items() if k not in ("session", "helper")}
 
 
 def documentation_files() -> list[Path]:
     return [README, *sorted(DOCS.rglob("*.md"))]
 
 
-@pytest.mark.parametrize("path", documentation_files(), ids=lambda p: str(p.relative_to(ROOT)))
-def test_no_development_history_words(path):
+def code_files() -> list[Path]:
+    """The package, the tests, the workflow and the analysis scripts."""
+    roots = [ROOT / "src", ROOT / "tests", ROOT / "workflow", ROOT / "analyses"]
+    files = [ROOT / "Snakefile"]
+    for root in roots:
+        files += sorted(
+            f
+            for f in root.rglob("*")
+            if f.suffix in (".py", ".smk", ".yaml", ".rst") and "egg-info" not in str(f)
+        )
+    return [f for f in files if f != Path(__file__).resolve()]
+
+
+@pytest.mark.parametrize(
+    ("path", "words"),
+    [
+        *((p, HISTORY_WORDS) for p in documentation_files()),
+        *((p, CODE_HISTORY_WORDS) for p in code_files()),
+    ],
+    ids=lambda v: str(v.relative_to(ROOT)) if isinstance(v, Path) else "",
+)
+def test_no_development_history_words(path, words):
     found = []
     for number, line in enumerate(path.read_text(encoding="utf-8").splitlines(), start=1):
-        for label, pattern in HISTORY_WORDS.items():
+        for label, pattern in words.items():
             match = pattern.search(line)
             if match:
                 found.append(f"{path.relative_to(ROOT)}:{number}: {match[0]!r} ({label})")

@@ -78,7 +78,7 @@ def test_a_changed_screen_reruns_the_system_and_is_recorded(with_screen, tmp_pat
 
 def test_a_scheduler_that_does_not_answer_is_named_not_a_traceback(monkeypatch):
     from curvao.config import ConfigError
-    from curvao.pipeline import cluster
+    from curvao.pipeline.runner import cluster
 
     monkeypatch.setattr(cluster, "CONNECT_TIMEOUT_S", 2.0)
     with pytest.raises(ConfigError, match=r"sweep\.scheduler_address.*127\.0\.0\.1:9"):
@@ -89,7 +89,7 @@ def test_a_rule_script_ends_a_users_error_without_a_traceback(tmp_path):
     script = tmp_path / "rule.py"
     script.write_text(
         "import logging\n"
-        "from curvao.workflow.rulescript import report_user_errors\n"
+        "from curvao.snakemake.rulescript import report_user_errors\n"
         "from curvao.config import ConfigError\n"
         "report_user_errors(logging.getLogger('curvao'))\n"
         "raise ConfigError(\"config key 'sweep.scheduler_address': no scheduler\")\n"
@@ -101,7 +101,7 @@ def test_a_rule_script_ends_a_users_error_without_a_traceback(tmp_path):
     # any other error keeps its traceback
     script.write_text(
         "import logging\n"
-        "from curvao.workflow.rulescript import report_user_errors\n"
+        "from curvao.snakemake.rulescript import report_user_errors\n"
         "report_user_errors(logging.getLogger('curvao'))\n"
         "raise KeyError('a bug')\n"
     )

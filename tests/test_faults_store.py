@@ -207,7 +207,7 @@ def test_store_without_checksums_is_refused_for_computation_and_warned_in_show(r
 
 
 def test_show_of_a_work_store_warns_of_nothing(settings, tmp_path, capsys):
-    from curvao.pipeline.sweep_store import open_or_create_work_store
+    from curvao.pipeline.sweep.store import open_or_create_work_store
 
     work = tmp_path / "results" / "work" / "sweep.zarr"
     open_or_create_work_store(work, settings)
@@ -240,7 +240,7 @@ def test_seal_records_checksums_in_an_older_store_keeping_its_time(results, caps
 
 def test_snakemake_start_names_damaged_and_unchecked_stores(results):
     """Snakemake judges stores by their times only: it saw nothing to do."""
-    from curvao.workflow.snakehooks import store_warnings
+    from curvao.snakemake.snakehooks import store_warnings
 
     assert store_warnings(results) == []
     (chunk,) = _chunks(results / "bank.zarr" / "command_matrix")
@@ -483,7 +483,7 @@ def test_a_rule_given_an_empty_input_store_stops_with_the_rebuild_command(tmp_pa
     rebuilds it, not with a traceback."""
     import logging
 
-    from curvao.workflow.rulescript import check_input_stores
+    from curvao.snakemake.rulescript import check_input_stores
 
     empty = tmp_path / "results" / "fits.zarr"
     empty.mkdir(parents=True)

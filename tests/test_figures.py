@@ -81,7 +81,7 @@ def synthetic_sweep(settings: Settings, n_seeing: int = 7) -> xr.Dataset:
 
 def synthetic_fits(sweep: xr.Dataset, k2: float = 0.68, k2_unc: float = 0.07) -> xr.Dataset:
     """A fits store computed from a sweep by direct search (independent of
-    curvao.pipeline.defocus_law)."""
+    curvao.pipeline.sweep.fits)."""
     strehl = sweep["strehl"].values
     defocus = sweep["defocus"].values
     gain = sweep["gain"].values

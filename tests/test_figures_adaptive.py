@@ -1,6 +1,6 @@
-"""Figures 3-6 from a synthetic adaptive store (schema of curvao.pipeline.section4).
+"""Figures 3-6 from a synthetic adaptive store (schema of curvao.pipeline.adaptive.loops).
 
-The store is built by :func:`curvao.pipeline.adaptive_store.make_adaptive_dataset` from made-up
+The store is built by :func:`curvao.pipeline.adaptive.store.make_adaptive_dataset` from made-up
 series
 (no loop is run; the numbers are not physics). The tests check that the figures draw
 exactly the stored values with the paper's conventions (solid adjusted, dotted held,
@@ -22,7 +22,8 @@ import pytest
 import xarray as xr
 
 from curvao.config import load_config
-from curvao.pipeline import adaptive_store, scenarios
+from curvao.pipeline.adaptive import scenarios
+from curvao.pipeline.adaptive import store as adaptive_store
 from curvao.plots.adaptive_figures import plot_fig3, plot_scenario_figure
 from curvao.plots.sweep_figures import format_plus_minus
 from curvao.store import provenance, write_store

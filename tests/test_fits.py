@@ -1,4 +1,4 @@
-"""Tests of curvao.pipeline.defocus_law: optimum per seeing, constant-defocus curves, Eq. 4 and the
+"""Tests of curvao.pipeline.sweep.fits: optimum per seeing, constant-defocus curves, Eq. 4 and the
 k2 fit.
 
 The sweep datasets here are synthetic, with a known maximum: Strehl
@@ -18,8 +18,8 @@ from curvao import store
 from curvao.config import Settings, load_settings
 from curvao.control.bank import snap
 from curvao.optics import seeing_limited
-from curvao.pipeline.defocus_law import eq4_abscissa, fit_through_origin, make_fits_dataset
-from curvao.pipeline.sweep_optimum import constant_defocus_curves, optimum
+from curvao.pipeline.sweep.fits import eq4_abscissa, fit_through_origin, make_fits_dataset
+from curvao.pipeline.sweep.optimum import constant_defocus_curves, optimum
 from curvao.units import ARCSEC, seeing_to_r0
 
 REPO = Path(__file__).resolve().parents[1]

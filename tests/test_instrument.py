@@ -13,10 +13,13 @@ import yaml
 
 from curvao.cli import main
 from curvao.config import load_config, load_settings
-from curvao.config.instrument import instrument_config, predicted_l0
-from curvao.config.section4_checks import required_screen_columns
-from curvao.config.validate import MAX_SUBAPERTURE_AREA_ERROR, subaperture_area_error
-from curvao.pipeline.sweep import planned_cost, task_cost
+from curvao.config.sections.system import (
+    MAX_SUBAPERTURE_AREA_ERROR,
+    required_screen_columns,
+    subaperture_area_error,
+)
+from curvao.pipeline.instrument.system_file import instrument_config, predicted_l0
+from curvao.pipeline.sweep.tasks import planned_cost, task_cost
 from curvao.store import open_store
 
 REPO = Path(__file__).resolve().parents[1]

@@ -12,9 +12,9 @@ import pytest
 import xarray as xr
 
 from curvao.config import ConfigError, load_config, parse_settings, validate_config
-from curvao.config.validate import MAX_SUBAPERTURE_AREA_ERROR, subaperture_area_error
+from curvao.config.sections.system import MAX_SUBAPERTURE_AREA_ERROR, subaperture_area_error
 from curvao.optics.pupil import near_square_rings, ring_radii
-from curvao.pipeline import instrument_calibration as IC
+from curvao.pipeline.instrument import summary as IC
 from curvao.system import fresnel_grids
 
 REPO = Path(__file__).resolve().parents[1]
@@ -147,7 +147,7 @@ def test_example_system_too_coarsely_sampled_is_refused(path):
 def test_example_system_screen_too_short_is_refused(path, stage):
     """A screen one column shorter than the run reads is refused, naming the key and
     the columns needed; the system's own screen is long enough."""
-    from curvao.config.section4_checks import required_screen_columns
+    from curvao.config.sections.system import required_screen_columns
 
     cfg = _system_config(path)
     validate_config(copy.deepcopy(cfg))

@@ -77,7 +77,7 @@ def test_pupil_window_matches_screen_window_path():
     also across the screen's column edge."""
     import dataclasses
 
-    from curvao.pipeline.loop_runs import turbulence_sequence
+    from curvao.pipeline.runner.loop_runs import turbulence_sequence
 
     system = paper_system()
     slow_system = dataclasses.replace(system, screen=system.screen.astype(np.float64))

@@ -1,4 +1,5 @@
-"""Tests of curvao.pipeline.longexposure: long-exposure images before the loop and their theta50.
+"""Tests of curvao.pipeline.sweep.longexposure: long-exposure images before the loop and their
+theta50.
 
 Measured here (configured seed), theta50 / theta50_reference (semi-analytic Kolmogorov):
 
@@ -12,7 +13,7 @@ Measured here (configured seed), theta50 / theta50_reference (semi-analytic Kolm
   scatters no light beyond half the 2" field (no power beyond its Nyquist frequency).
 * paper system (config/config.yaml, measured outside the tests): 0.926 / 0.969 / 0.964 at
   0.2" / 0.829" / 1.4"; eight screens scatter by sd 0.15 (notes in
-  src/curvao/pipeline/longexposure.py).
+  src/curvao/pipeline/sweep/longexposure.py).
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ from curvao import store
 from curvao.config import Settings, load_settings
 from curvao.optics import focal_plane
 from curvao.optics.pupil import make_annular_pupil
-from curvao.pipeline.longexposure import (
+from curvao.pipeline.sweep.longexposure import (
     _TiltMeter,
     describe_cost,
     exposure_offsets,

@@ -9,7 +9,7 @@ import pytest
 
 from curvao.control.loop import run_closed_loop, run_closed_loops, strehl_on_axis, variance
 from curvao.optics.focal_plane import psf
-from curvao.pipeline.loop_runs import run_loop, run_loops, turbulence_sequence
+from curvao.pipeline.runner.loop_runs import run_loop, run_loops, turbulence_sequence
 from paper_system import paper_bank_entry, paper_settings, paper_system
 
 

@@ -17,8 +17,9 @@ import xarray as xr
 
 from curvao.config import ConfigError, load_config, validate_config
 from curvao.config.settings import Settings, parse_settings
-from curvao.pipeline import magnitude_scan as M
-from curvao.pipeline import scenarios, section4_tasks
+from curvao.pipeline.adaptive import magnitude_scan as M
+from curvao.pipeline.adaptive import scenarios
+from curvao.pipeline.adaptive import tasks as section4_tasks
 from curvao.plots.adaptive_figures import plot_magnitude_scan
 from curvao.store import open_store, provenance, write_store
 from paper_system import as_settings, paper_settings, write_system_and_bank

@@ -9,7 +9,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import yaml
 
 from curvao.release import publish
 from curvao.release.replay import replay_k3, replay_sweep, verify
@@ -42,17 +41,8 @@ def test_one_physics_refuses_mixed_or_uncommitted_trees(tmp_path):
 
 
 @pytest.fixture(scope="module")
-def kept_run(tmp_path_factory):
-    """The test configuration's reproduction run into a run directory, part by part and
-    stage by stage."""
-    root = tmp_path_factory.mktemp("kept")
-    cfg = yaml.safe_load((REPO / "config" / "test.yaml").read_text())
-    cfg["sweep"]["split"] = "seeing"
-    dest = root / "dest"
-    dest.mkdir()
-    (dest / "config.yaml").write_text(yaml.safe_dump(cfg))
-    publish.run(dest, root / "work1", allow_modified=True)
-    return root, dest
+def kept_run(kept_test_run):
+    return kept_test_run
 
 
 @pytest.mark.slow
@@ -190,7 +180,7 @@ def test_restore_makes_each_store_newer_than_the_ones_before(tmp_path):
 def test_replay_reproduces_published_loops_and_catches_an_altered_value(kept_run, tmp_path):
     _, dest = kept_run
     from curvao.config import load_settings
-    from curvao.pipeline.sweep_store import merge_parts
+    from curvao.pipeline.sweep.store import merge_parts
 
     settings = load_settings(REPO / "config" / "config.yaml", dest / "config.yaml")
     parts = [

@@ -9,10 +9,11 @@ import numpy as np
 import pytest
 import xarray as xr
 
+from curvao import seeds
 from curvao.config import load_config, parse_settings
-from curvao.pipeline import realizations as rz
-from curvao.pipeline.sweep import run_sweep
-from curvao.pipeline.sweep_store import finalize, merge_parts, part_hash, store_hash
+from curvao.pipeline.sweep.store import finalize, merge_parts, part_hash, store_hash
+from curvao.pipeline.sweep.tasks import run_sweep
+from curvao.pipeline.sweep.windows import best_index, needed_defocus
 from curvao.system import for_realization, make_system_dataset, sec3_screen
 from paper_system import write_system_and_bank
 
@@ -20,19 +21,19 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 def test_stream_keys_keep_realisation_zero_and_separate_the_others():
-    assert rz.stream_key([7, 0], 0) == [7, 0]
-    assert rz.stream_key([7, 0], 3) == [7, 0, 3]
-    draws = [np.random.default_rng(rz.stream_seed([7, 0], r)).random(4) for r in range(3)]
+    assert seeds.stream_key([7, 0], 0) == [7, 0]
+    assert seeds.stream_key([7, 0], 3) == [7, 0, 3]
+    draws = [np.random.default_rng(seeds.stream_seed([7, 0], r)).random(4) for r in range(3)]
     np.testing.assert_array_equal(draws[0], np.random.default_rng([7, 0]).random(4))
     assert not np.array_equal(draws[1], draws[2])
     with pytest.raises(ValueError):
-        rz.stream_key([7], -1)
+        seeds.stream_key([7], -1)
 
 
 def test_best_index_ties_and_nan():
     s = np.array([[0.1, np.nan], [0.3, 0.3], [0.2, 0.3]])
-    assert rz.best_index(s) == 1  # first of the tied maxima: smallest defocus, then gain
-    assert rz.best_index(np.full((2, 2), np.nan)) is None
+    assert best_index(s) == 1  # first of the tied maxima: smallest defocus, then gain
+    assert best_index(np.full((2, 2), np.nan)) is None
 
 
 def _plan(reference, n, half, strehl_curve):
@@ -40,7 +41,7 @@ def _plan(reference, n, half, strehl_curve):
     strehl = np.repeat(np.asarray(strehl_curve, float)[:, None], 2, axis=1)
     done = np.zeros(n, bool)
     while True:
-        window = rz.needed_defocus(reference, n, half, done, strehl)
+        window = needed_defocus(reference, n, half, done, strehl)
         if done[window].all():
             return window
         done[window] = True
@@ -66,7 +67,7 @@ def test_window_depends_only_on_the_stored_values():
     # the uninterrupted sequence of windows, each planned when the previous one is done
     windows, done = [], np.zeros(n, bool)
     while True:
-        window = rz.needed_defocus(4, n, half, done, strehl)
+        window = needed_defocus(4, n, half, done, strehl)
         windows.append(window)
         if done[window].all():
             break
@@ -81,7 +82,7 @@ def test_window_depends_only_on_the_stored_values():
             extra = windows[k][~done[windows[k]]]
             done[rng.choice(extra, size=rng.integers(0, extra.size + 1), replace=False)] = True
             while True:
-                window = rz.needed_defocus(4, n, half, done, strehl)
+                window = needed_defocus(4, n, half, done, strehl)
                 if done[window].all():
                     break
                 done[window] = True
@@ -97,6 +98,7 @@ def test_realisation_screens_are_independent_and_zero_is_the_system_screen():
     s0 = sec3_screen(settings, 0, dx).astype(np.float32)
     np.testing.assert_array_equal(s0, ds["screen"].values)
     s1, s2 = (sec3_screen(settings, r, dx) for r in (1, 2))
+
     def small_scales(s):  # mixed second difference: dominated by the pixel scale
         return np.diff(np.diff(s, axis=1), axis=0).ravel()
 
@@ -166,13 +168,13 @@ def test_other_realisations_run_their_window_and_differ(sweep_runs):
     n_defocus = two.sizes["defocus"]
     for r in (1,):
         for i in range(two.sizes["seeing"]):
-            ref = rz.best_index(strehl[0, i])
+            ref = best_index(strehl[0, i])
             window = np.flatnonzero(done[r, i])
             # a contiguous window that holds realisation 0's optimum's neighbourhood
             assert window.size and np.all(np.diff(window) == 1)
             assert window[0] <= max(ref - 1, 0) and window[-1] >= min(ref + 1, n_defocus - 1)
             assert np.all(np.isnan(strehl[r, i][~done[r, i]]))
-            best = rz.best_index(strehl[r, i])
+            best = best_index(strehl[r, i])
             assert best in (0, n_defocus - 1) or window[0] < best < window[-1]
     # independent screens and noise: realisation 1 differs from realisation 0
     both = done[0] & done[1]
@@ -190,7 +192,7 @@ def test_parts_and_a_legacy_realisation_zero_part_merge_to_the_whole(sweep_runs,
             work = tmp_path / f"w_{r}_{i}.zarr"
             reference = None
             if r > 0:
-                reference = np.array([rz.best_index(two["strehl"].values[0, i])])
+                reference = np.array([best_index(two["strehl"].values[0, i])])
             run_sweep(
                 *stores, settings, work, seeing_indices=[i], realizations=[r], reference=reference
             )

@@ -9,7 +9,6 @@ Eq. 4 initial defocus, the dataset layout.
 from __future__ import annotations
 
 import copy
-import dataclasses
 import itertools
 import subprocess
 import sys
@@ -19,12 +18,23 @@ import numpy as np
 import pytest
 import xarray as xr
 
+from curvao import seeds
 from curvao.atmosphere.seeing_files import SeeingFileError
-from curvao.config import ConfigError, defocus_values, load_config, section4_checks, sweep_axes
+from curvao.config import (
+    ConfigError,
+    defocus_values,
+    load_config,
+    required_screen_columns,
+    sweep_axes,
+    validate_config,
+)
 from curvao.config.settings import ScenarioSettings, Settings
 from curvao.control.defocus_control import eq5_abscissa
-from curvao.pipeline import k3_calibration, realizations, scenarios, section4, section4_tasks
-from curvao.pipeline.loop_runs import turbulence_sequence
+from curvao.pipeline.adaptive import k3 as k3_calibration
+from curvao.pipeline.adaptive import loops as section4
+from curvao.pipeline.adaptive import scenarios
+from curvao.pipeline.adaptive import tasks as section4_tasks
+from curvao.pipeline.runner.loop_runs import turbulence_sequence
 from curvao.store import open_store, provenance, write_store
 from curvao.units import ARCSEC, seeing_to_r0
 from paper_system import as_settings, write_system_and_bank
@@ -224,7 +234,7 @@ def test_adaptive_screen_is_its_own_seeded_screen(cfg, settings, stores):
         ).astype(np.float32)
         np.testing.assert_array_equal(section4.adaptive_screen(settings, r), direct)
     assert not np.allclose(a, section4.adaptive_screen(settings, 1))
-    other = section4.adaptive_screen(dataclasses.replace(settings, seed=settings.seed + 1))
+    other = section4.adaptive_screen(settings.model_copy(update={"seed": settings.seed + 1}))
     assert not np.allclose(a, other)
     assert section4.adaptive_system(system).screen.shape == a.shape
     np.testing.assert_array_equal(
@@ -237,17 +247,17 @@ def test_adaptive_screen_is_its_own_seeded_screen(cfg, settings, stores):
 def test_noise_keys_of_realisation_0_are_the_single_run_keys():
     import zlib
 
-    assert realizations.k3_loop_seed(7, 0.4, 0.5, 0.3).entropy == [7, 4, 400, 500, 300]
-    assert realizations.k3_loop_seed(7, 0.4, 0.5, 0.3, 2).entropy == [7, 4, 400, 500, 300, 2]
+    assert seeds.k3_loop_seed(7, 0.4, 0.5, 0.3).entropy == [7, 4, 400, 500, 300]
+    assert seeds.k3_loop_seed(7, 0.4, 0.5, 0.3, 2).entropy == [7, 4, 400, 500, 300, 2]
     crc = [zlib.crc32(b"faint_m5"), zlib.crc32(b"held")]
-    assert realizations.scenario_seed(7, "faint_m5", "held").entropy == [7, 3, *crc]
-    assert realizations.scenario_seed(7, "faint_m5", "held", 1).entropy == [7, 3, *crc, 1]
+    assert seeds.scenario_seed(7, "faint_m5", "held").entropy == [7, 3, *crc]
+    assert seeds.scenario_seed(7, "faint_m5", "held", 1).entropy == [7, 3, *crc, 1]
 
 
 def test_required_screen_columns_of_the_paper_run():
     paper = load_config(REPO / "config" / "config.yaml")
     # 13999 frames x 2 m/s / (200 Hz x 7.9/220 m) = 3898.45 px, + 237 px window + 1
-    assert section4_checks.required_screen_columns(paper, 14000) == 3898 + 237 + 1
+    assert required_screen_columns(paper, 14000) == 3898 + 237 + 1
     assert paper["adaptive"]["screen_pixels"][1] >= 4136
 
 
@@ -292,7 +302,8 @@ def test_file_scenario_reads_and_maps_the_recording(cfg, settings, tmp_path):
     c = copy.deepcopy(cfg)
     c["adaptive"]["scenarios"] = {"rec": {**raw, "initial_seeing_arcsec": 0.2}}
     parsed = as_settings(c)
-    assert dataclasses.replace(parsed.adaptive.scenario("rec"), initial_seeing_arcsec=None) == spec
+    unset = {"initial_seeing_arcsec": None}
+    assert parsed.adaptive.scenario("rec").model_copy(update=unset) == spec
     (run,) = scenarios.expand_scenarios(parsed)
     assert run.steps[0] == 0.2 and run.recording is not None and len(run.recording[0]) == 5
     path.write_text("2009 10 31 23 00 00 0.4\n2009 10 31 23 02 00 -0.1\n")
@@ -316,7 +327,7 @@ def test_cross_checks_name_the_key(cfg, change, message):
     c = copy.deepcopy(cfg)
     change(c["adaptive"])
     with pytest.raises(ConfigError, match=message):
-        section4_checks.check_adaptive_config(c)
+        validate_config(c)
 
 
 def test_gain_is_g0_at_the_sweep_seeing_closest_to_the_mean(cfg):
@@ -557,7 +568,7 @@ def test_snakemake_plans_the_sec4_targets(tmp_path):
 
 def test_per_scenario_zero_point_convention(cfg, stores, stage_stores):
     """A scenario may use YAO's per-aperture zero point: 1/area of Table 1's photons."""
-    from curvao.wfs.photons import photon_noise
+    from curvao.system import photon_noise
 
     _, system = stores
     table = photon_noise(system, 11.0)

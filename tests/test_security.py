@@ -31,10 +31,10 @@ from curvao.config import (
     stage_hash,
     validate_config,
 )
-from curvao.pipeline.cluster import DASK_TLS, dask_env_name, make_client, scheduler_settings
-from curvao.pipeline.section4_tasks import run_k3_stage
-from curvao.pipeline.sweep import run_sweep
-from curvao.pipeline.tasks import TaskRunner
+from curvao.pipeline.adaptive.tasks import run_k3_stage
+from curvao.pipeline.runner.cluster import DASK_TLS, dask_env_name, make_client, scheduler_settings
+from curvao.pipeline.runner.tasks import TaskRunner
+from curvao.pipeline.sweep.tasks import run_sweep
 from dask_processes import assert_matches_local_run, make_certificates, running_cluster
 from paper_system import write_system_and_bank
 
@@ -184,7 +184,7 @@ def test_plain_tcp_beyond_loopback_warns(address, warns, monkeypatch, caplog):
 
     made = []
     monkeypatch.setattr(dask.distributed, "Client", lambda *a, **k: made.append((a, k)))
-    with caplog.at_level(logging.WARNING, logger="curvao.pipeline.cluster"):
+    with caplog.at_level(logging.WARNING, logger="curvao.pipeline.runner.cluster"):
         make_client(1, address)
     assert made == [((address,), {"security": None, "timeout": 60})]
     warned = [r.getMessage() for r in caplog.records if r.levelno == logging.WARNING]
@@ -226,11 +226,11 @@ def test_sweep_over_tls_matches_a_local_run(tls_cluster, tmp_path, caplog):
     work = tmp_path / "tls_work.zarr"
     system, bank = root / "system.zarr", root / "bank.zarr"
     lines: list[str] = []
-    with caplog.at_level(logging.WARNING, logger="curvao.pipeline.cluster"):
+    with caplog.at_level(logging.WARNING, logger="curvao.pipeline.runner.cluster"):
         done = run_sweep(system, bank, remote, work, report=lines.append)
     assert done.all(), tls_cluster.log_tail()
     assert "2 workers of the cluster at tls://" in lines[0]
-    assert not [r for r in caplog.records if r.name == "curvao.pipeline.cluster"]
+    assert not [r for r in caplog.records if r.name == "curvao.pipeline.runner.cluster"]
     assert_matches_local_run(root, cfg, remote, work, tmp_path, n_workers=1)
 
 

@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import copy
-import dataclasses
 import pickle
 import re
 from pathlib import Path
 
 import numpy as np
+import pydantic
 import pytest
 
 from curvao import config as C
@@ -48,8 +48,8 @@ def _attribute(settings: S.Settings, path: tuple[str, ...]):
 
 
 def _as_plain(value):
-    if dataclasses.is_dataclass(value):
-        return {f.name: _as_plain(getattr(value, f.name)) for f in dataclasses.fields(value)}
+    if isinstance(value, pydantic.BaseModel):
+        return {name: _as_plain(getattr(value, name)) for name in type(value).model_fields}
     if isinstance(value, tuple):
         return [_as_plain(v) for v in value]
     return value
@@ -93,9 +93,9 @@ def test_grids_and_hashes_are_those_of_the_mapping(paths):
 
 def test_settings_are_frozen_and_pickle(default_cfg):
     settings = S.parse_settings(default_cfg, validate=False)
-    with pytest.raises(dataclasses.FrozenInstanceError):
+    with pytest.raises(pydantic.ValidationError, match="frozen"):
         settings.loop.iterations = 10  # type: ignore[misc]
-    with pytest.raises(dataclasses.FrozenInstanceError):
+    with pytest.raises(pydantic.ValidationError, match="frozen"):
         settings.seed = 1  # type: ignore[misc]
     back = pickle.loads(pickle.dumps(settings))  # dask ships them to worker processes
     assert back == settings and back.stage_hashes == settings.stage_hashes
@@ -154,7 +154,7 @@ def test_no_raw_configuration_below_the_settings_layer():
     found = [
         f"{path.relative_to(REPO)}:{n}: {line.strip()}"
         for path in sorted(package.rglob("*.py"))
-        if path.parent.name != "config"
+        if path.relative_to(package).parts[0] != "config"
         for n, line in enumerate(path.read_text().splitlines(), 1)
         if _RAW_ACCESS.search(line)
     ]

@@ -13,7 +13,7 @@ import yaml
 import curvao
 from curvao.config import DEFAULT_CONFIG, ConfigError, load_config
 from curvao.control.bank import make_bank_entry
-from curvao.pipeline.loop_runs import run_loop
+from curvao.pipeline.runner.loop_runs import run_loop
 from curvao.plots import plot_influence_function, plot_psf, plot_pupil, plot_sweep_slice
 
 REPO = Path(__file__).resolve().parents[1]

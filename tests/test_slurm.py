@@ -373,8 +373,8 @@ def _freeze_job(job: str) -> int:
 
 
 def test_cancelled_and_timed_out_sweep_jobs_resume_to_the_same_store(slurm_run, tmp_path):
-    from curvao.pipeline.sweep import run_sweep
-    from curvao.pipeline.sweep_store import finalize
+    from curvao.pipeline.sweep.store import finalize
+    from curvao.pipeline.sweep.tasks import run_sweep
 
     workdir = tmp_path / "faults"
     _copy_upstream(slurm_run[0] / "results", workdir)

@@ -21,8 +21,7 @@ import pytest
 import xarray as xr
 
 from curvao.config import Settings, load_config, load_settings, parse_settings
-from curvao.pipeline.realizations import count as realization_count
-from curvao.pipeline.sweep_store import merge_parts, part_labels, store_hash
+from curvao.pipeline.sweep.store import merge_parts, part_labels, store_hash
 from curvao.store import CHECKSUMS_ATTR
 
 REPO = Path(__file__).resolve().parents[1]
@@ -55,20 +54,20 @@ def split_yaml(tmp_path_factory) -> Path:
 
 
 @pytest.fixture(scope="module")
-def runs(tmp_path_factory, split_yaml):
-    """Work directories of an unsplit and a split run of config/test.yaml."""
-    whole = tmp_path_factory.mktemp("unsplit")
+def runs(tmp_path_factory, split_yaml, test_config_run):
+    """Work directories of an unsplit run of config/test.yaml (the shared whole-pipeline
+    run) and a split one, both with the FFT plans of the test session (a published run's
+    kept plans would round differently)."""
     split = tmp_path_factory.mktemp("split")
-    for workdir, files in ((whole, (TEST_CONFIG,)), (split, (TEST_CONFIG, split_yaml))):
-        proc = _snakemake(workdir, *files)
-        assert proc.returncode == 0, _report(proc)
-    return whole, split
+    proc = _snakemake(split, TEST_CONFIG, split_yaml)
+    assert proc.returncode == 0, _report(proc)
+    return test_config_run, split
 
 
 def _part_paths(workdir: Path, settings: Settings) -> list[Path]:
     return [
         workdir / "results" / "sweep" / f"realization_{r}" / f"seeing_{label}.zarr"
-        for r in range(realization_count(settings))
+        for r in range(settings.realizations.count)
         for label in part_labels(settings)
     ]
 
@@ -87,7 +86,7 @@ def test_split_dry_run_has_one_sweep_job_per_seeing(tmp_path, split_yaml):
         parts = line.split()
         if len(parts) == 2 and parts[1].isdigit():
             stats[parts[0]] = int(parts[1])
-    n_real = realization_count(settings)
+    n_real = settings.realizations.count
     assert n_real > 1  # the test configuration has realisations to split
     assert stats.get("sweep_part") == n_real * n_seeing, _report(proc)
     assert stats.get("sweep_merge") == 1 and "sweep" not in stats, _report(proc)

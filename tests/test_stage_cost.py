@@ -9,8 +9,9 @@ from pathlib import Path
 import pytest
 
 from curvao.config import load_settings
-from curvao.pipeline import section4_tasks, sweep
-from curvao.pipeline.tasks import eta_text, fft_floor_seconds
+from curvao.pipeline.adaptive import tasks as section4_tasks
+from curvao.pipeline.runner.tasks import eta_text, fft_floor_seconds
+from curvao.pipeline.sweep import tasks as sweep
 from curvao.system import fresnel_grids
 
 REPO = Path(__file__).resolve().parents[1]

@@ -9,7 +9,7 @@ import pytest
 
 from curvao.compute import lapclock
 from curvao.compute.lapclock import STAGES, StageClock
-from curvao.pipeline.loop_runs import run_loop, run_loops
+from curvao.pipeline.runner.loop_runs import run_loop, run_loops
 from paper_system import paper_bank_entry, paper_system
 
 SENSOR_STAGES = {"field", "fft_forward", "split", "fft_inverse", "collect"}

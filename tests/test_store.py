@@ -182,7 +182,11 @@ def test_provenance(cfg):
     prov = store.provenance(parse_settings(cfg))
     after = dt.datetime.now(dt.UTC)
     assert set(prov) == {
-        *store.PROVENANCE_KEYS, "fft_backend", "git_commit", "package_tree", "cpu_model"
+        *store.PROVENANCE_KEYS,
+        "fft_backend",
+        "git_commit",
+        "package_tree",
+        "cpu_model",
     }
     assert prov["fft_backend"].startswith(("pyfftw", "scipy.fft"))
     # this test runs from a git checkout: the commit and the package's tree hash

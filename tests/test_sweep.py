@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -12,14 +11,14 @@ import xarray as xr
 
 from curvao.compute.lapclock import STAGES
 from curvao.config import load_config, parse_settings
-from curvao.pipeline.cluster import scheduler_address
-from curvao.pipeline.sweep import loop_summary, run_sweep, stage_shares
-from curvao.pipeline.sweep_store import (
+from curvao.pipeline.runner.cluster import scheduler_address
+from curvao.pipeline.sweep.store import (
     RESULT_VARIABLES,
     finalize,
     open_or_create_work_store,
     write_task,
 )
+from curvao.pipeline.sweep.tasks import loop_summary, run_sweep, stage_shares
 from paper_system import as_settings, paper_settings, write_system_and_bank
 
 REPO = Path(__file__).resolve().parents[1]
@@ -131,8 +130,8 @@ def test_scheduler_address_from_config_then_environment(monkeypatch):
     base = paper_settings()
 
     def settings(address):
-        return dataclasses.replace(
-            base, sweep=dataclasses.replace(base.sweep, scheduler_address=address)
+        return base.model_copy(
+            update={"sweep": base.sweep.model_copy(update={"scheduler_address": address})}
         )
 
     monkeypatch.delenv("DASK_SCHEDULER_ADDRESS", raising=False)
@@ -146,9 +145,10 @@ def test_failed_tasks_are_reported_and_the_others_kept(stores, tmp_path, monkeyp
     cfg, root = stores
     monkeypatch.delenv("DASK_SCHEDULER_ADDRESS", raising=False)
     # a third defocus that the bank lacks: its tasks fail in select_defocus (KeyError);
-    # the validation would refuse it, so it is parsed without
-    sweep = {**cfg["sweep"], "defocus_m": {"start": 0.5, "stop": 1.5, "step": 0.5}}
-    bad = parse_settings({**cfg, "sweep": sweep}, validate=False)
+    # the configuration's checks would refuse it, so the settings are copied unchecked
+    good = parse_settings(cfg, validate=False)
+    sweep = good.sweep.model_copy(update={"defocus_m": (0.5, 1.0, 1.5)})
+    bad = good.model_copy(update={"sweep": sweep})
     n_seeing = len(bad.sweep.seeing_arcsec)
     work = tmp_path / "w.zarr"
     lines = []

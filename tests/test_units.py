@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from curvao import units
+from curvao.wfs.photons import photon_budget
 
 RAD_IN_ARCSEC = 206264.80624709636  # 648000 / pi, arcseconds per radian
 
@@ -59,7 +60,13 @@ def test_array_inputs_keep_shape_and_match_scalars():
     assert units.r0_to_seeing(r0, 0.7e-6).shape == seeing.shape
 
 
-def test_photons_per_frame_table1():
+def _star(magnitude, zero_point, throughput, area, rate_hz, per="m2"):
+    """Star photons per frame of the photon budget the loops use."""
+    star, _ = photon_budget(magnitude, 20.0, zero_point, per, throughput, area, 80, 4.0, rate_hz)
+    return star
+
+
+def test_photon_budget_table1():
     # Table 1: magnitude 5, zero point 1e13 photons m^-2 s^-1, throughput 0.25,
     # annulus D = 7.9 m, obstruction 1.0 m, 1000 Hz:
     #   1e13 * 10^-2 * 0.25 = 2.5e10 m^-2 s^-1
@@ -67,17 +74,18 @@ def test_photons_per_frame_table1():
     #   per second 1.20578e12, per 1 ms frame 1.20578e9
     area = np.pi * (3.95**2 - 0.5**2)
     assert area == pytest.approx(48.2313, rel=1e-6)
-    n = units.photons_per_frame(5.0, 1.0e13, 0.25, area, 1000.0)
-    assert n == pytest.approx(1.205783e9, rel=1e-6)
+    assert _star(5.0, 1.0e13, 0.25, area, 1000.0) == pytest.approx(1.205783e9, rel=1e-6)
+    # YAO's reading: the zero point per aperture, 2.5e10 / 1000 Hz = 2.5e7 per frame
+    assert _star(5.0, 1.0e13, 0.25, area, 1000.0, "aperture") == pytest.approx(2.5e7, rel=1e-12)
 
 
-def test_photons_per_frame_scalings():
-    base = units.photons_per_frame(5.0, 1.0e13, 0.25, 48.0, 1000.0)
+def test_photon_budget_scalings():
+    base = _star(5.0, 1.0e13, 0.25, 48.0, 1000.0)
     # 5 magnitudes fainter is exactly 100 times fewer photons; 2.5 mag is 10 times
-    assert units.photons_per_frame(10.0, 1.0e13, 0.25, 48.0, 1000.0) == pytest.approx(base / 100)
-    assert units.photons_per_frame(7.5, 1.0e13, 0.25, 48.0, 1000.0) == pytest.approx(base / 10)
+    assert _star(10.0, 1.0e13, 0.25, 48.0, 1000.0) == pytest.approx(base / 100)
+    assert _star(7.5, 1.0e13, 0.25, 48.0, 1000.0) == pytest.approx(base / 10)
     # half the frame rate doubles the exposure
-    assert units.photons_per_frame(5.0, 1.0e13, 0.25, 48.0, 500.0) == pytest.approx(2 * base)
+    assert _star(5.0, 1.0e13, 0.25, 48.0, 500.0) == pytest.approx(2 * base)
     # linear in zero point, throughput and area
-    assert units.photons_per_frame(5.0, 2.0e13, 0.5, 24.0, 1000.0) == pytest.approx(2 * base)
-    assert units.photons_per_frame(0.0, 1.0e13, 1.0, 1.0, 1.0) == pytest.approx(1.0e13)
+    assert _star(5.0, 2.0e13, 0.5, 24.0, 1000.0) == pytest.approx(2 * base)
+    assert _star(0.0, 1.0e13, 1.0, 1.0, 1.0) == pytest.approx(1.0e13)

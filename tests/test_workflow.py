@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 import xarray as xr
 
+from conftest import snakemake_report
 from curvao.config import config_hash, defocus_label, defocus_values, load_config, sweep_axes
 
 REPO = Path(__file__).resolve().parents[1]
@@ -36,8 +37,7 @@ def _snakemake(
     return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, check=False)
 
 
-def _report(proc: subprocess.CompletedProcess) -> str:
-    return f"exit {proc.returncode}\n--- stdout\n{proc.stdout}\n--- stderr\n{proc.stderr}"
+_report = snakemake_report
 
 
 @pytest.fixture(scope="module")
@@ -46,11 +46,8 @@ def cfg() -> dict:
 
 
 @pytest.fixture(scope="module")
-def run_dir(tmp_path_factory) -> Path:
-    workdir = tmp_path_factory.mktemp("pipeline")
-    proc = _snakemake(workdir, TEST_CONFIG)
-    assert proc.returncode == 0, _report(proc)
-    return workdir
+def run_dir(test_config_run) -> Path:
+    return test_config_run
 
 
 def _check_conventions(ds: xr.Dataset, cfg: dict) -> None:
@@ -270,3 +267,21 @@ def test_every_store_output_is_kept_while_its_job_runs():
             if "directory(" in line and "update(directory(" not in line:
                 bare.append(f"{smk.name}:{number}: {line.strip()}")
     assert not bare, "store outputs without update(): " + "; ".join(bare)
+
+
+def test_snakemake_lint_reports_only_the_per_rule_environments(tmp_path):
+    """``snakemake --lint`` is clean apart from its advice to give each rule a conda
+    environment or container, which does not apply to a pip-installed package whose
+    environment every rule shares (docs/contributing.md)."""
+    cmd = [
+        sys.executable, "-m", "snakemake", "--lint", "-j1",
+        "--snakefile", str(REPO / "Snakefile"), "--directory", str(tmp_path),
+    ]  # fmt: skip
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300, check=False)
+    titles = {
+        line.strip()
+        for line in (proc.stdout + proc.stderr).splitlines()
+        if line.strip().startswith("* ")
+    }
+    assert titles, _report(proc)  # the linter ran and reported the one advice below
+    assert titles == {"* Specify a conda environment or container for each rule.:"}, titles

@@ -3,7 +3,8 @@
 Prints one JSON object. Everything is measured in this run, on this machine:
 
 ``iter_per_s``
-    Iterations per second of one closed loop (:func:`curvao.pipeline.loop_runs.run_loop`) at the
+    Iterations per second of one closed loop (:func:`curvao.pipeline.runner.loop_runs.run_loop`) at
+    the
     paper's size: 220 px pupil, 80 sub-apertures, l = 0.6 m, 0.8" seeing, photon noise,
     one core.
 ``fft_seconds_per_iter``
@@ -17,7 +18,8 @@ Prints one JSON object. Everything is measured in this run, on this machine:
     Iteration time (the bursts left out) / ``fft_seconds_per_iter``.
 ``lockstep_loop_iter_per_s``, ``lockstep_overhead_ratio``
     The same per loop iteration of one sweep task (10 gains in lockstep sharing the
-    turbulence and one mirror product, :func:`curvao.pipeline.loop_runs.run_loops`), one core,
+    turbulence and one mirror product, :func:`curvao.pipeline.runner.loop_runs.run_loops`), one
+    core,
     against its own bursts (``lockstep_fft_seconds_per_iter``).
 ``stage_seconds_per_iter``, ``lockstep_stage_seconds_per_loop_iter``
     Where those iterations' time went, stage by stage in the loop itself
@@ -39,7 +41,8 @@ Prints one JSON object. Everything is measured in this run, on this machine:
     both compute the same physics: noise-free, they are run side by side and their
     instantaneous Strehl series compared.
 ``sweep_loop_iter_per_s``, ``sweep_parallel_efficiency``
-    Loop iterations per second of the sweep's dask tasks (:func:`curvao.pipeline.sweep.worker_task`)
+    Loop iterations per second of the sweep's dask tasks
+    (:func:`curvao.pipeline.sweep.tasks.worker_task`)
     on a small real sweep, with one worker and with one worker per core; the efficiency
     is the many-worker throughput over (workers x one-worker throughput).
 ``peak_rss_mb``
@@ -74,6 +77,7 @@ from curvao.compute.lapclock import FFT_STAGES, StageClock
 if TYPE_CHECKING:
     from curvao.config.settings import Settings
 
+
 def _default_settings() -> Settings:
     from curvao.config.loading import load_settings
 
@@ -95,7 +99,7 @@ def baseline_loop(system, cmat, seeing, defocus, gain, iterations):
         Instantaneous Strehl at the imaging wavelength.
     """
     from curvao.optics.pupil import crop, embed
-    from curvao.pipeline.loop_runs import turbulence_sequence
+    from curvao.pipeline.runner.loop_runs import turbulence_sequence
 
     sensor = system.sensor(defocus)
     n = sensor.n
@@ -142,7 +146,7 @@ def _loop_inputs(settings: Settings, defocus: float, device: str):
 def bench_loop(args) -> dict:
     """Single-loop figures (see the module docstring)."""
     from curvao.compute.fft import FFTProbe
-    from curvao.pipeline.loop_runs import run_loop
+    from curvao.pipeline.runner.loop_runs import run_loop
 
     settings = _default_settings()
     system, cmat = _loop_inputs(settings, args.defocus, args.device)
@@ -209,8 +213,8 @@ def bench_loop(args) -> dict:
             system, cmat, args.seeing, args.defocus, args.gain, n_base
         )
         # a benchmark variant: the same system with photon noise off (the baseline has none)
-        quiet_source = dataclasses.replace(settings.source, photon_noise=False)
-        quiet_settings = dataclasses.replace(settings, source=quiet_source)
+        quiet_source = settings.source.model_copy(update={"photon_noise": False})
+        quiet_settings = settings.model_copy(update={"source": quiet_source})
         quiet = dataclasses.replace(system, settings=quiet_settings)
         ours = run_loop(quiet, cmat, args.seeing, args.defocus, args.gain, iterations=n_base)
         out.update(
@@ -252,11 +256,12 @@ def mirror_seconds_alone(phase_per_volt: np.ndarray, repeats: int = 200) -> floa
 
 def _lockstep_seconds(system, cmat, sensor, gains, args) -> tuple[float, float, dict]:
     """Seconds per loop iteration of one sweep task: the sweep's gains (0.1 .. 1.0 by
-    default) in lockstep (:func:`curvao.pipeline.loop_runs.run_loops`, as the sweep runs them), one
+    default) in lockstep (:func:`curvao.pipeline.runner.loop_runs.run_loops`, as the sweep runs
+    them), one
     core, this process; one iteration's transforms timed between its iterations; and
     the stages' seconds per loop iteration."""
     from curvao.compute.fft import FFTProbe
-    from curvao.pipeline.loop_runs import run_loops
+    from curvao.pipeline.runner.loop_runs import run_loops
 
     n_it = max(args.iterations // 5, 20)
     run_loops(system, cmat, args.seeing, args.defocus, gains, iterations=10, sensor=sensor)
@@ -298,7 +303,7 @@ def _sweep_settings(iterations: int) -> Settings:
 
 def _warm_worker(system_path: str, bank_path: str, settings: Settings) -> int:
     """Load the stores and plan the sensors' FFTs in a worker before the clock starts."""
-    from curvao.pipeline.sweep import sweep_inputs
+    from curvao.pipeline.sweep.tasks import sweep_inputs
 
     system = sweep_inputs(system_path, bank_path, settings).system
     for d in settings.sweep.axes()[1]:
@@ -308,9 +313,9 @@ def _warm_worker(system_path: str, bank_path: str, settings: Settings) -> int:
 
 def bench_sweep(args) -> dict:
     """Loop iterations per second of the sweep's tasks, one worker and all workers."""
-    from curvao.control.bank import write_system_and_bank
-    from curvao.pipeline.cluster import make_client
-    from curvao.pipeline.sweep import worker_task
+    from curvao.pipeline.runner.cluster import make_client
+    from curvao.pipeline.runner.tasks import write_system_and_bank
+    from curvao.pipeline.sweep.tasks import worker_task
 
     settings = _sweep_settings(args.sweep_iterations)
     seeing, defocus, gains = settings.sweep.axes()

@@ -104,7 +104,7 @@ def _command_matrix(
 
 def cmd_loop(args: argparse.Namespace) -> int:
     """Run one closed loop and print its long-exposure Strehl."""
-    from curvao.pipeline.loop_runs import run_loop
+    from curvao.pipeline.runner.loop_runs import run_loop
 
     paths = args.config or []
     overrides: dict = {"loop": {"gain": args.gain}}
@@ -218,7 +218,7 @@ def cmd_config(args: argparse.Namespace) -> int:
 
 def cmd_instrument(args: argparse.Namespace) -> int:
     """Write a system file for a curvature instrument, its grids scaled by Eq. 4."""
-    from curvao.config.instrument import instrument_config, instrument_yaml
+    from curvao.pipeline.instrument.system_file import instrument_config, instrument_yaml
 
     try:
         system = instrument_config(

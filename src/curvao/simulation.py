@@ -29,8 +29,8 @@ from curvao.config.loading import load_settings
 from curvao.control.bank import gather_bank, make_bank_entry
 from curvao.optics import focal_plane
 from curvao.optics.pupil import crop, embed, make_subaperture_map
-from curvao.pipeline.longexposure import image_grid_size
-from curvao.pipeline.loop_runs import run_loop, run_loops, turbulence_sequence
+from curvao.pipeline.runner.loop_runs import run_loop, run_loops, turbulence_sequence
+from curvao.pipeline.sweep.longexposure import image_grid_size
 from curvao.system import System, for_realization, make_system_dataset
 from curvao.units import ARCSEC
 
@@ -330,7 +330,7 @@ def sweep(
     """Closed loops over a seeing x defocus x gain grid, as the Sec. 3 sweep does.
 
     The loops of one (seeing, defocus) run in lockstep over the gains
-    (:func:`curvao.pipeline.loop_runs.run_loops`): each has the numbers
+    (:func:`curvao.pipeline.runner.loop_runs.run_loops`): each has the numbers
     :func:`closed_loop` would give it. A loop whose residual stays above ``abort_ratio``
     times the turbulence stops early, as in the pipeline's sweep (default
     ``sweep.abort_ratio``); ``progress`` is called with a line per (seeing, defocus).

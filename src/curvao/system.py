@@ -20,9 +20,10 @@ from curvao.compute.backend import array_module
 from curvao.config.settings import Settings
 from curvao.optics import bimorph
 from curvao.optics.pupil import make_annular_pupil, make_subaperture_map, smallest_subaperture
-from curvao.pipeline.realizations import stream_key
+from curvao.seeds import stream_key
 from curvao.wfs.curvature import CurvatureSensor, make_curvature_sensor
 from curvao.wfs.fresnel import sensor_grid_size
+from curvao.wfs.photons import PhotonNoise, photon_budget
 
 
 def _geometry(settings: Settings) -> dict:
@@ -67,7 +68,7 @@ def fresnel_grids(settings: Settings) -> dict[float, int]:
 def sec3_screen(settings: Settings, realization: int, dx: float) -> np.ndarray:
     """The generated Sec. 3 phase screen of one realisation [rad for r0 = 1 pixel].
 
-    Drawn from ``rng(stream_key([seed, 0], realization))`` (:mod:`curvao.pipeline.realizations`),
+    Drawn from ``rng(stream_key([seed, 0], realization))`` (:mod:`curvao.seeds`),
     ``atmosphere.screen_pixels`` (rows, columns), with the configured subharmonics and
     outer scale. Realisation 0 is the screen of ``results/system.zarr``. A configured
     ``atmosphere.screen_file`` is one screen only, so it has no other realisations.
@@ -244,7 +245,7 @@ class System:
         Frame rate of the loops run on this system [Hz]: it sets the wind's step per
         frame and the photons per frame. ``loop.rate_hz`` for the Sec. 3 sweep;
         the Sec. 4 system runs at ``adaptive.rate_hz``
-        (:func:`curvao.pipeline.section4.adaptive_system`).
+        (:func:`curvao.pipeline.adaptive.loops.adaptive_system`).
     device : str
         ``"cpu"`` or ``"gpu"``.
     """
@@ -345,3 +346,35 @@ class System:
             grid=w.grid,
             xp=array_module(self.device),
         )
+
+
+def photon_noise(
+    system: System, magnitude: float | None = None, zero_point_per: str | None = None
+) -> PhotonNoise | None:
+    """Photon budget of ``system`` from its settings (``None`` if photon noise is off).
+
+    Parameters
+    ----------
+    system : curvao.system.System
+        The system (its ``source`` settings, pupil area, sub-apertures, field stop, and
+        its frame rate ``system.rate_hz``).
+    magnitude : float, optional
+        Star magnitude; default ``source.magnitude``.
+    zero_point_per : {"m2", "aperture"}, optional
+        Reading of the zero point; default ``source.zero_point_per``.
+    """
+    src = system.settings.source
+    if not src.photon_noise:
+        return None
+    star, sky = photon_budget(
+        float(src.magnitude if magnitude is None else magnitude),
+        src.sky_magnitude,
+        src.zero_point,
+        str(src.zero_point_per if zero_point_per is None else zero_point_per),
+        src.throughput,
+        system.pupil_area,
+        system.n_act,
+        system.settings.wfs.field_stop_arcsec,
+        system.rate_hz,
+    )
+    return PhotonNoise(star, sky)

@@ -40,33 +40,3 @@ def r0_to_seeing(r0, wavelength: float = SEEING_WAVELENGTH):
     """Seeing at 0.5 um [arcsec] for a Fried parameter ``r0`` [m] given at ``wavelength`` [m]."""
     r0_ref = np.asarray(r0, dtype=float) * (SEEING_WAVELENGTH / wavelength) ** 1.2
     return 0.98 * SEEING_WAVELENGTH / r0_ref / ARCSEC
-
-
-def photons_per_frame(
-    magnitude: float,
-    zero_point: float,
-    throughput: float,
-    area: float,
-    rate_hz: float,
-) -> float:
-    """Detected photons in one loop frame.
-
-    Parameters
-    ----------
-    magnitude : float
-        Source magnitude in the sensing band.
-    zero_point : float
-        Photon flux of a magnitude-0 source [photons m^-2 s^-1] (per-area convention).
-    throughput : float
-        Atmospheric + instrumental throughput (0..1).
-    area : float
-        Collecting area [m^2].
-    rate_hz : float
-        Loop (frame) rate [Hz]; the frame exposure is 1 / rate.
-
-    Returns
-    -------
-    float
-        Mean number of detected photons per frame.
-    """
-    return zero_point * 10.0 ** (-0.4 * magnitude) * throughput * area / rate_hz

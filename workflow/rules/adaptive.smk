@@ -7,49 +7,7 @@
 #   magnitude_scan: one scenario adjusted and held over star magnitudes and zero-point
 #             readings (section magnitude_scan), results/magnitude_scan.zarr, and its figure
 #             results/figures/magnitude_scan.png
-# ADAPTIVE_FIGURES lists the figures the configured scenarios provide (Fig. 3 always; Fig. N
-# when a scenario has `figure: N`), MAGNITUDE_SCAN_TARGETS the scan's store and figure (none
-# when magnitude_scan is null), for rule all.
-
-from curvao.config.settings import parse_settings
-from curvao.pipeline.magnitude_scan import check_magnitude_scan
-
-# Cross-checks of the magnitude scan (its scenario configured, finite magnitudes, photon
-# noise on) before any job runs, like the schema checks of the Snakefile; those of the
-# adaptive section (curvao.config.check_adaptive_config) are part of the Snakefile's
-# validate_config. The configuration was validated there, hence validate=False.
-try:
-    check_magnitude_scan(parse_settings(config, validate=False))
-except ConfigError as err:
-    raise WorkflowError(f"invalid curvao configuration: {err}") from None
-
-MAGNITUDE_SCAN_TARGETS = (
-    [
-        "results/magnitude_scan.zarr",
-        "results/figures/magnitude_scan.png",
-        "results/figures/magnitude_scan.pdf",
-    ]
-    if config.get("magnitude_scan")
-    else []
-)
-
-
-ADAPTIVE_FIGURES = ["results/figures/fig3.png"] + [
-    f"results/figures/fig{n}.png"
-    for n in sorted(
-        {spec["figure"] for spec in config["adaptive"]["scenarios"].values()} - {None}
-    )
-]
-
-
-def adaptive_seeing_files(wildcards=None):
-    """Recorded seeing files of the scenarios (relative to the working directory)."""
-    return [
-        spec["path"]
-        for spec in config["adaptive"]["scenarios"].values()
-        if spec["sequence"] == "file"
-    ]
-
+# ADAPTIVE_FIGURES and MAGNITUDE_SCAN_TARGETS (common.smk) list what rule all needs of them.
 
 rule k3:
     input:

@@ -1,4 +1,4 @@
-# Stage: calibration of the configured instrument (curvao.pipeline.instrument_calibration):
+# Stage: calibration of the configured instrument (curvao.pipeline.instrument.summary):
 # k2 and k3 with their errors over realisations, the defocus law l0(seeing) as a store, a
 # CSV table for a real-time controller and a one-page summary. Target:
 #   snakemake -j2 calibration --configfile config/systems/macao.yaml

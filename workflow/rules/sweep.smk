@@ -13,20 +13,6 @@
 #                     clusters (profiles/slurm), where each job is one allocation, and for
 #                     runs longer than a sitting: each finished part is kept on its own.
 
-from curvao.pipeline.realizations import count as realization_count
-from curvao.pipeline.sweep_store import part_hash, part_labels, store_hash
-
-SWEEP_PARTS = part_labels(SETTINGS)
-SWEEP_REALIZATIONS = [str(r) for r in range(realization_count(SETTINGS))]
-
-
-def sweep_reference(wildcards):
-    """Realisation 0's part of the same seeing (realisations > 0 plan their window on it)."""
-    if int(wildcards.realization) == 0:
-        return []
-    return f"results/sweep/realization_0/seeing_{wildcards.seeing}.zarr"
-
-
 if SETTINGS.sweep.split == "seeing":
 
     rule sweep_part:
@@ -39,7 +25,7 @@ if SETTINGS.sweep.split == "seeing":
         benchmark:
             "logs/benchmarks/sweep/realization_{realization}/seeing_{seeing}.tsv"
         params:
-            config_hash=lambda wildcards: part_hash(SETTINGS, int(wildcards.realization)),
+            config_hash=sweep_part_hash,
             work="results/work/sweep/realization_{realization}/seeing_{seeing}.zarr",
             seeing_index=lambda wildcards: int(wildcards.seeing),
             realization=lambda wildcards: int(wildcards.realization),

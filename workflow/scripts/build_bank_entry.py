@@ -2,7 +2,7 @@
 
 if __name__ == "__main__":
     smk = snakemake  # noqa: F821 (injected by Snakemake)
-    from curvao.workflow.rulescript import prepare, rule_settings
+    from curvao.snakemake.rulescript import prepare, rule_settings
 
     log = prepare(smk)  # threads pinned before NumPy is imported
 
@@ -18,5 +18,8 @@ if __name__ == "__main__":
     store.write_store(ds, smk.output[0])
     log.info(
         "defocus %.3f m: %d modes kept, condition number %.1f; wrote %s",
-        defocus_m, int(ds["modes_kept"]), float(ds["condition_number"]), smk.output[0],
+        defocus_m,
+        int(ds["modes_kept"]),
+        float(ds["condition_number"]),
+        smk.output[0],
     )

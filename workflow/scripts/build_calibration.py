@@ -2,14 +2,14 @@
 
 if __name__ == "__main__":
     smk = snakemake  # noqa: F821 (injected by Snakemake)
-    from curvao.workflow.rulescript import prepare, rule_settings
+    from curvao.snakemake.rulescript import prepare, rule_settings
 
     log = prepare(smk)  # threads pinned before NumPy is imported
 
     from pathlib import Path
 
     from curvao import store
-    from curvao.pipeline.instrument_calibration import (
+    from curvao.pipeline.instrument.summary import (
         l0_table_csv,
         make_calibration_dataset,
         summary_markdown,

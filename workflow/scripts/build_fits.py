@@ -2,12 +2,12 @@
 
 if __name__ == "__main__":
     smk = snakemake  # noqa: F821 (injected by Snakemake)
-    from curvao.workflow.rulescript import prepare, rule_settings
+    from curvao.snakemake.rulescript import prepare, rule_settings
 
     log = prepare(smk)  # threads pinned before NumPy is imported
 
     from curvao import store
-    from curvao.pipeline.defocus_law import make_fits_dataset
+    from curvao.pipeline.sweep.fits import make_fits_dataset
 
     settings = rule_settings(smk)
     sweep = store.open_store(smk.input.sweep).load()

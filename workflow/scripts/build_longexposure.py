@@ -2,15 +2,15 @@
 
 if __name__ == "__main__":
     smk = snakemake  # noqa: F821 (injected by Snakemake)
-    from curvao.workflow.rulescript import prepare, rule_settings
+    from curvao.snakemake.rulescript import prepare, rule_settings
 
     log = prepare(smk)  # threads pinned before NumPy is imported
 
     import time
 
     from curvao import store
-    from curvao.pipeline.longexposure import describe_cost, make_longexposure_dataset
-    from curvao.pipeline.tasks import eta_text
+    from curvao.pipeline.runner.tasks import eta_text
+    from curvao.pipeline.sweep.longexposure import describe_cost, make_longexposure_dataset
     from curvao.store.schema import load_system
 
     start = time.perf_counter()

@@ -3,7 +3,7 @@ from adaptive.zarr."""
 
 if __name__ == "__main__":
     smk = snakemake  # noqa: F821 (injected by Snakemake)
-    from curvao.workflow.rulescript import prepare
+    from curvao.snakemake.rulescript import prepare
 
     log = prepare(smk)
 

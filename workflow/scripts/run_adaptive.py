@@ -3,7 +3,7 @@
 
 if __name__ == "__main__":
     smk = snakemake  # noqa: F821 (injected by Snakemake)
-    from curvao.workflow.rulescript import prepare, rule_settings
+    from curvao.snakemake.rulescript import prepare, rule_settings
 
     # one BLAS thread per loop (dask workers inherit the environment)
     prepare(smk, threads=1, echo=True)
@@ -12,10 +12,10 @@ if __name__ == "__main__":
     import time
 
     from curvao import store
-    from curvao.pipeline.magnitude_scan import run_magnitude_scan_stage
-    from curvao.pipeline.section4_tasks import run_adaptive_stage
+    from curvao.pipeline.adaptive.magnitude_scan import run_magnitude_scan_stage
+    from curvao.pipeline.adaptive.tasks import run_adaptive_stage
 
-    log = logging.getLogger("curvao.pipeline.section4")
+    log = logging.getLogger("curvao.pipeline.adaptive.loops")
 
     settings = rule_settings(smk)
     start = time.perf_counter()

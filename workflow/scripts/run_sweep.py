@@ -3,15 +3,16 @@
 
 if __name__ == "__main__":
     smk = snakemake  # noqa: F821 (injected by Snakemake)
-    from curvao.workflow.rulescript import prepare, rule_settings
+    from curvao.snakemake.rulescript import prepare, rule_settings
 
     # one BLAS thread per dask worker (LocalCluster workers inherit the environment)
     log = prepare(smk, threads=1, echo=True)
 
     import numpy as np
 
-    from curvao.pipeline import sweep, sweep_store
-    from curvao.pipeline.sweep_store import reference_from_part
+    from curvao.pipeline.sweep import store as sweep_store
+    from curvao.pipeline.sweep import tasks as sweep
+    from curvao.pipeline.sweep.store import reference_from_part
 
     settings = rule_settings(smk)
     index = smk.params.seeing_index

@@ -18,9 +18,9 @@ from curvao.config.loading import (
     workflow_config,
 )
 from curvao.config.messages import ConfigError
-from curvao.config.section4_checks import check_adaptive_config, required_screen_columns
-from curvao.config.settings import Settings, parse_settings
-from curvao.config.validate import load_schema, validate_config
+from curvao.config.sections.system import required_screen_columns
+from curvao.config.settings import Settings, parse_settings, validate_config
+from curvao.config.validate import load_schema
 
 __all__ = [
     "DEFAULT_CONFIG",
@@ -28,7 +28,6 @@ __all__ = [
     "STAGE_SECTIONS",
     "ConfigError",
     "Settings",
-    "check_adaptive_config",
     "command_line_values",
     "config_hash",
     "defocus_label",

@@ -64,7 +64,7 @@ STAGE_SECTIONS: dict[str, tuple[str, ...]] = {
     "system": _SYSTEM,
     "calibration": (*_SYSTEM, "calibration"),
     "bank": _BANK,
-    # the tasks of realisation 0 (their part stores); the whole store: curvao.pipeline.sweep_store
+    # the tasks of realisation 0 (their part stores); the whole store: curvao.pipeline.sweep.store
     "sweep": _SWEEP,
     "longexposure": (*_SYSTEM, "loop", "imaging", "sweep", "realizations.longexposure"),
     "fits": (*_SWEEP, "imaging", *_SWEEP_REALIZATIONS, "realizations.longexposure"),

@@ -11,8 +11,8 @@ from pathlib import Path
 import yaml
 
 from curvao.config.messages import ConfigError
-from curvao.config.settings import Settings, parse_settings
-from curvao.config.validate import validate_config
+from curvao.config.sections.root import default_config
+from curvao.config.settings import Settings, parse_settings, validate_config
 
 __all__ = [
     "DEFAULT_CONFIG",
@@ -23,9 +23,10 @@ __all__ = [
 ]
 
 DEFAULT_CONFIG = Path(__file__).resolve().with_name("defaults.yaml")
-"""The default configuration: the paper's system (Table 1) and the full reproduction,
-every key with its comment. Package data (``curvao/config/defaults.yaml``; a clone
-also shows it as ``config/config.yaml``). Every reader merges the user's files onto it."""
+"""The default configuration file: the paper's system (Table 1) and the full reproduction,
+every key with its comment, written from the model (:mod:`curvao.config.reference`).
+Package data (``curvao/config/defaults.yaml``; a clone also shows it as
+``config/config.yaml``). Every reader merges the user's files onto the defaults."""
 
 
 # ---------------------------------------------------------------------------------------
@@ -115,7 +116,7 @@ def load_config(
         If a file cannot be read, is malformed YAML or is not a mapping, or if the merged
         configuration is invalid (see :func:`validate_config`).
     """
-    cfg = _read_yaml(DEFAULT_CONFIG)
+    cfg = default_config()
     for source in (*paths, *(() if overrides is None else (overrides,))):
         if isinstance(source, Mapping):
             _deep_merge(cfg, source)

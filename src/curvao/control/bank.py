@@ -152,30 +152,3 @@ def select_defocus(bank: xr.Dataset, defocus_m: float, tol: float = 1e-6) -> xr.
             f"defocus {defocus_m} m is not in the bank (has {np.round(values, 3).tolist()})"
         )
     return bank.isel(defocus=int(hit[0]))
-
-
-def write_system_and_bank(settings: Settings, root) -> System:
-    """Build the system and every command matrix of ``settings`` into ``root`` (two stores).
-
-    ``root/system.zarr`` and ``root/bank.zarr``, with provenance: what the ``system``
-    and ``bank`` rules make, in one process (for tests and benchmarks).
-
-    Returns
-    -------
-    System
-    """
-    from pathlib import Path
-
-    from curvao.store.zarr_io import provenance, write_store
-    from curvao.system import make_system_dataset
-
-    root = Path(root)
-    ds = make_system_dataset(settings)
-    ds.attrs.update(provenance(settings, "system"))
-    write_store(ds, root / "system.zarr")
-    system = System.from_dataset(ds, settings)
-    entries = [make_bank_entry(system, settings, d) for d in settings.bank.defocus_m]
-    bank = gather_bank(entries)
-    bank.attrs.update(provenance(settings, "bank"))
-    write_store(bank, root / "bank.zarr")
-    return system

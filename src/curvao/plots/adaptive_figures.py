@@ -8,7 +8,7 @@ the Agg canvas without :mod:`matplotlib.pyplot` and is pure (dataset in, figure 
   file(s) next to them when a scenario replays one (the paper's Fig. 3 shows DIMM and
   MASS recordings; no recording ships with curvao).
 * :func:`plot_magnitude_scan`: not in the paper; from ``results/magnitude_scan.zarr``
-  (:mod:`curvao.pipeline.magnitude_scan`): left, the average Strehl gained by adjusting the
+  (:mod:`curvao.pipeline.adaptive.magnitude_scan`): left, the average Strehl gained by adjusting the
   defocus (adjusted - held) against the star photons per sub-aperture per frame (log
   axis), one curve per zero-point reading, each point labelled with its magnitude;
   right, the average Strehl of both modes. Error bars: +- one standard deviation over

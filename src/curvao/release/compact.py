@@ -35,6 +35,7 @@ import numpy as np
 import xarray as xr
 
 from curvao.release.ledger import LEDGER, read_ledger, write_ledger
+from curvao.store.zarr_io import open_store, write_store
 
 __all__ = [
     "BUDGET_BYTES",
@@ -150,7 +151,6 @@ def compact_store(path: str | os.PathLike, rounding: Mapping[str, int] | None = 
     -> ``"adaptive"``). The store is verified against its checksums first and rewritten
     atomically, so a reader sees the old store or the new one.
     """
-    from curvao.store.zarr_io import open_store, write_store
 
     path = Path(path)
     rules = ROUNDING.get(path.name.removesuffix(".zarr"), {}) if rounding is None else rounding

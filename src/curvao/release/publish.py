@@ -45,7 +45,7 @@ from pathlib import Path
 
 from curvao.config.loading import load_settings
 from curvao.config.settings import Settings
-from curvao.pipeline import realizations as rz
+from curvao.pipeline.sweep.store import part_labels
 from curvao.release.compact import compact_run
 from curvao.release.ledger import (
     LEDGER,
@@ -56,6 +56,7 @@ from curvao.release.ledger import (
     write_ledger,
 )
 from curvao.store.origin import source_identity
+from curvao.store.zarr_io import open_store
 
 __all__ = [
     "FINAL_STORES",
@@ -76,11 +77,10 @@ FINAL_STORES = ("sweep", "longexposure", "fits", "k3", "adaptive", "magnitude_sc
 def part_targets(settings: Settings) -> list[str]:
     """The sweep's part stores (relative to the working directory), in the order they run:
     realisation 0 first (the others plan their windows on it), each by seeing."""
-    from curvao.pipeline.sweep_store import part_labels
 
     return [
         f"results/sweep/realization_{r}/seeing_{label}.zarr"
-        for r in range(rz.count(settings))
+        for r in range(settings.realizations.count)
         for label in part_labels(settings)
     ]
 
@@ -115,7 +115,6 @@ def archive(workdir: Path, dest: Path, targets: Sequence[str], kind: str = "part
     list of str
         The targets archived now.
     """
-    from curvao.store.zarr_io import open_store
 
     ledger = read_ledger(dest)
     done = []

@@ -28,7 +28,14 @@ import xarray as xr
 
 from curvao.config.loading import load_settings
 from curvao.config.settings import Settings
+from curvao.control.bank import make_bank_entry
+from curvao.pipeline.adaptive.k3 import run_k3_loop
+from curvao.pipeline.adaptive.loops import adaptive_system
+from curvao.pipeline.runner.loop_runs import run_loops
+from curvao.pipeline.sweep.tasks import loop_summary
 from curvao.store.origin import source_identity
+from curvao.store.zarr_io import open_store
+from curvao.system import System, for_realization, fresnel_grids, make_system_dataset
 
 __all__ = [
     "CROSS_MACHINE_RTOL",
@@ -43,7 +50,7 @@ __all__ = [
 
 #: Relative tolerance of a replay that cannot be bit for bit (other CPU, other FFT plans):
 #: ten times the largest difference (4.8e-5) measured between the two FFT back ends on 16
-#: loops of the paper's system (benchmarks/replay_tolerance.py; docs/publishing.md).
+#: loops of the paper's system (analyses/replay_tolerance.py; docs/publishing.md).
 CROSS_MACHINE_RTOL = 5e-4
 
 COMPARED = ("strehl", "residual_rms", "dm_phase_variance")
@@ -118,7 +125,6 @@ class ReplayedSeries:
 
 
 def _cheapest_tasks(settings: Settings, sweep: xr.Dataset) -> list[tuple[int, int, int]]:
-    from curvao.system import fresnel_grids
 
     grids = fresnel_grids(settings)
     defocus = sweep["defocus"].values
@@ -137,7 +143,6 @@ def _cheapest_tasks(settings: Settings, sweep: xr.Dataset) -> list[tuple[int, in
 def _replay_environment(run_dir: Path, store: Path) -> dict[str, str]:
     """The environment of the run's jobs: one BLAS thread, the FFT back end and FFTW
     planner ``store`` names, and the run's FFTW plans."""
-    from curvao.store.zarr_io import open_store
 
     backend = str(open_store(store).attrs.get("fft_backend", ""))
     env = {
@@ -242,11 +247,6 @@ def replay_in_process(
         Whether bit-for-bit agreement is expected (same package tree and CPU model as the
         published run, its FFTW plans at hand).
     """
-    from curvao.control.bank import make_bank_entry
-    from curvao.pipeline.loop_runs import run_loops
-    from curvao.pipeline.sweep import loop_summary
-    from curvao.store.zarr_io import open_store
-    from curvao.system import System, for_realization, make_system_dataset
 
     run_dir = Path(run_dir)
     settings, wisdom = _run_setup(run_dir)
@@ -329,11 +329,6 @@ def replay_k3_in_process(
     exact : bool
         As :func:`replay_in_process`.
     """
-    from curvao.control.bank import make_bank_entry
-    from curvao.pipeline.k3_calibration import run_k3_loop
-    from curvao.pipeline.section4 import adaptive_system
-    from curvao.store.zarr_io import open_store
-    from curvao.system import System, make_system_dataset
 
     run_dir = Path(run_dir)
     settings, wisdom = _run_setup(run_dir)

@@ -23,6 +23,8 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
+from curvao.store.zarr_io import open_store
+
 __all__ = ["Headline", "headline_numbers", "markdown_table", "mean_spread"]
 
 #: The paper's values (abstract, Sec. 3-4, Figs. 2-6).
@@ -183,7 +185,6 @@ def _adaptive_numbers(ds: xr.Dataset) -> dict[str, str]:
 def headline_numbers(run_dir: str | Path) -> list[Headline]:
     """The headline quantities of the run in ``run_dir`` (its ``results/`` or a published
     run directory), in the order of :data:`LABELS`."""
-    from curvao.store.zarr_io import open_store
 
     run_dir = Path(run_dir)
     values: dict[str, str] = {}

@@ -10,6 +10,7 @@ from pathlib import Path
 import xarray as xr
 
 from curvao.config.settings import Settings
+from curvao.store.zarr_io import open_store
 from curvao.system import System
 
 #: Variables (and their dims) :func:`load_system` needs in a system store.
@@ -78,7 +79,6 @@ def load_system(path: str | os.PathLike, settings: Settings) -> System:
     settings : Settings
         The configuration.
     """
-    from curvao.store.zarr_io import open_store
 
     ds = open_store(Path(path))
     try:

@@ -27,6 +27,9 @@ import dask
 import numpy as np
 import xarray as xr
 
+from curvao.store.integrity import CHECKSUMS_ATTR, is_work_store, verify_store
+from curvao.store.zarr_io import open_store
+
 if TYPE_CHECKING:
     from curvao.store.integrity import Verification
 
@@ -143,7 +146,6 @@ def _integrity(found: Verification) -> list[str]:
 
 
 def _other_attrs(ds: xr.Dataset) -> list[str]:
-    from curvao.store.integrity import CHECKSUMS_ATTR
 
     rest = {k: v for k, v in ds.attrs.items() if k not in (*_PROVENANCE, CHECKSUMS_ATTR)}
     if not rest:
@@ -432,8 +434,6 @@ def run(
         checksums); 2 if the path is missing, is not a curvao store, or has no variable
         ``var``.
     """
-    from curvao.store.integrity import is_work_store, verify_store
-    from curvao.store.zarr_io import open_store
 
     out = sys.stdout if out is None else out
     err = sys.stderr if err is None else err

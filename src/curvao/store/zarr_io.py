@@ -36,12 +36,15 @@ import zarr.codecs
 import zarr.errors
 
 import curvao
+from curvao.compute.fft import describe
+from curvao.config.hashing import STAGE_SECTIONS
 from curvao.store.integrity import (
     CHECKSUMS_ATTR,
     check_store,
     rebuild_hint,
     record_checksums,
 )
+from curvao.store.origin import source_identity
 
 if TYPE_CHECKING:
     from curvao.config.settings import Settings
@@ -81,9 +84,6 @@ def provenance(settings: Settings, stage: str = "all") -> dict:
         the stage reads files the configuration names (a screen file, seeing files),
         ``input_files``: their paths and the SHA-256 of their content.
     """
-    from curvao.compute.fft import describe
-    from curvao.config.hashing import STAGE_SECTIONS
-    from curvao.store.origin import source_identity
 
     sections = {key.partition(".")[0] for key in STAGE_SECTIONS.get(stage, ())}
     files = {

@@ -1,19 +1,15 @@
 """Photon noise of the curvature sensor: the photons per frame from the star magnitude and
-zero point (:func:`photon_budget`, :func:`photon_noise` for a system), and Poisson draws
-of the noisy signal (:func:`noisy_signal`).
+zero point (:func:`photon_budget`; :func:`curvao.system.photon_noise` for a system), and
+Poisson draws of the noisy signal (:func:`noisy_signal`).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import numpy as np
 
 from curvao.wfs.curvature import normalised_difference
-
-if TYPE_CHECKING:
-    from curvao.system import System
 
 # ---------------------------------------------------------------------------
 # photon noise
@@ -118,35 +114,3 @@ class PhotonNoise:
 
     star_photons: float
     sky_photons: float
-
-
-def photon_noise(
-    system: System, magnitude: float | None = None, zero_point_per: str | None = None
-) -> PhotonNoise | None:
-    """Photon budget of ``system`` from its settings (``None`` if photon noise is off).
-
-    Parameters
-    ----------
-    system : curvao.system.System
-        The system (its ``source`` settings, pupil area, sub-apertures, field stop, and
-        its frame rate ``system.rate_hz``).
-    magnitude : float, optional
-        Star magnitude; default ``source.magnitude``.
-    zero_point_per : {"m2", "aperture"}, optional
-        Reading of the zero point; default ``source.zero_point_per``.
-    """
-    src = system.settings.source
-    if not src.photon_noise:
-        return None
-    star, sky = photon_budget(
-        float(src.magnitude if magnitude is None else magnitude),
-        src.sky_magnitude,
-        src.zero_point,
-        str(src.zero_point_per if zero_point_per is None else zero_point_per),
-        src.throughput,
-        system.pupil_area,
-        system.n_act,
-        system.settings.wfs.field_stop_arcsec,
-        system.rate_hz,
-    )
-    return PhotonNoise(star, sky)
