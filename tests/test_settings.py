@@ -147,14 +147,20 @@ def test_tls_files_and_a_null_scan(default_cfg, tmp_path):
 _RAW_ACCESS = re.compile(r"\bcfg\b|\bconfig\[|\.cfg\b|\bspec\[")
 
 
+# Writes a configuration file for one's own instrument: it makes the mapping it writes.
+_WRITES_CONFIGURATION = {Path("pipeline", "instrument", "system_file.py")}
+
+
 def test_no_raw_configuration_below_the_settings_layer():
-    """Outside curvao.config (which reads, validates and parses the mapping), the package
-    takes settings: no ``cfg`` name, ``config[...]`` or scenario ``spec[...]`` anywhere."""
+    """Outside curvao.config (which reads, validates and parses the mapping) and the writer
+    of instrument files, the package takes settings: no ``cfg`` name, ``config[...]`` or
+    scenario ``spec[...]`` anywhere."""
     package = REPO / "src" / "curvao"
     found = [
         f"{path.relative_to(REPO)}:{n}: {line.strip()}"
         for path in sorted(package.rglob("*.py"))
         if path.relative_to(package).parts[0] != "config"
+        and path.relative_to(package) not in _WRITES_CONFIGURATION
         for n, line in enumerate(path.read_text().splitlines(), 1)
         if _RAW_ACCESS.search(line)
     ]
