@@ -44,13 +44,11 @@ def _inline(node: Any, defs: dict[str, Any]) -> Any:
     return {k: _inline(v, defs) for k, v in node.items()}
 
 
-def _plain(node: Any, *, is_schema: bool = True) -> Any:
+def _plain(node: Any) -> Any:
     """The plain form described in the module docstring."""
     if isinstance(node, list):
-        return [_plain(v, is_schema=is_schema) for v in node]
+        return [_plain(v) for v in node]
     if not isinstance(node, dict):
-        return node
-    if not is_schema:  # a value (default, enum, const): kept as it is
         return node
     out = {}
     for key, value in node.items():

@@ -134,13 +134,9 @@ def _scenario_lines(indent: int) -> list[str]:
 
 def _scenario_order(spec: dict) -> list[tuple[str, Any]]:
     """A scenario's keys: the sequence and its parameters first, then the model's order."""
-    order = [
-        "sequence",
-        *(k for k in ScenarioSettings.model_fields if k not in ("name", "sequence")),
-    ]
-    kind_first = sorted(
-        order, key=lambda k: (k != "sequence", k not in _KIND_KEYS[spec["sequence"]])
-    )
+    params = _KIND_KEYS[spec["sequence"]]
+    rest = [k for k in ScenarioSettings.model_fields if k not in ("name", "sequence", *params)]
+    kind_first = ["sequence", *params, *rest]
     return [(k, spec[k]) for k in kind_first if k in spec]
 
 
